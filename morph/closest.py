@@ -1,0 +1,162 @@
+"""Exact closest points on a triangle mesh, in NumPy (for fit reports, pins and refinement).
+
+``closest_points(queries (q, 3), vertices (n, 3), faces (m, 3))`` returns the closest surface point,
+its triangle, barycentric weights and the distance, exactly (point-to-triangle, Ericson's region
+test), not to the nearest vertex. Candidate triangles come from a k-d tree of sites (see
+:class:`ClosestPointIndex`) with a proof that no triangle outside the candidates is closer; the few
+queries without that proof are retried with more candidates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
+    """Closest points of ``p`` on triangles ``(a, b, c)``, all ``(k, 3)``: returns ``(point, bary)``."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1 = np.einsum("ij,ij->i", ab, ap)
+    d2 = np.einsum("ij,ij->i", ac, ap)
+    bp = p - b
+    d3 = np.einsum("ij,ij->i", ab, bp)
+    d4 = np.einsum("ij,ij->i", ac, bp)
+    cp = p - c
+    d5 = np.einsum("ij,ij->i", ab, cp)
+    d6 = np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # interior of the face
+        denom = va + vb + vc
+        v = np.where(denom != 0, vb / denom, 1 / 3)
+        w = np.where(denom != 0, vc / denom, 1 / 3)
+        u = 1 - v - w
+        # edge regions (later assignments take precedence in Ericson's order, so apply in reverse)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        u, v, w = np.where(m, 0, u), np.where(m, 1 - t_bc, v), np.where(m, t_bc, w)
+        t_ac = d2 / (d2 - d6)
+        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        u, v, w = np.where(m, 1 - t_ac, u), np.where(m, 0, v), np.where(m, t_ac, w)
+        t_ab = d1 / (d1 - d3)
+        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        u, v, w = np.where(m, 1 - t_ab, u), np.where(m, t_ab, v), np.where(m, 0, w)
+    # vertex regions
+    m = (d6 >= 0) & (d5 <= d6)
+    u, v, w = np.where(m, 0, u), np.where(m, 0, v), np.where(m, 1, w)
+    m = (d3 >= 0) & (d4 <= d3)
+    u, v, w = np.where(m, 0, u), np.where(m, 1, v), np.where(m, 0, w)
+    m = (d1 <= 0) & (d2 <= 0)
+    u, v, w = np.where(m, 1, u), np.where(m, 0, v), np.where(m, 0, w)
+    bary = np.stack([u, v, w], axis=1)
+    bary = np.nan_to_num(bary, nan=1 / 3)
+    point = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+    return point, bary
+
+
+@dataclass(frozen=True, eq=False)
+class Closest:
+    """``point`` ``(q, 3)``, ``face`` ``(q,)``, ``bary`` ``(q, 3)``, ``distance`` ``(q,)``."""
+
+    point: np.ndarray
+    face: np.ndarray
+    bary: np.ndarray
+    distance: np.ndarray
+
+
+def _subdivision_barycentrics(n: int) -> np.ndarray:
+    """Centroids ``(n*n, 3)`` of the ``n x n`` regular subdivision of a triangle, barycentric."""
+    out = []
+    for i in range(n):
+        for j in range(n - i):
+            out.append(((i + 1 / 3) / n, (j + 1 / 3) / n))
+            if i + j <= n - 2:
+                out.append(((i + 2 / 3) / n, (j + 2 / 3) / n))
+    b = np.array(out)
+    return np.stack([1 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], axis=1)
+
+
+class ClosestPointIndex:
+    """Reusable closest-point structure over one triangle mesh.
+
+    The k-d tree holds *sites*: each triangle's centroid, or for a triangle larger than the site
+    radius ``R`` the centroids of its regular ``n x n`` subdivision, so that every point of every triangle
+    lies within ``R`` of one of its own sites. If the ``k``-th nearest site is farther than ``d + R``
+    (``d`` the best exact distance among the candidates), no other triangle can be closer.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, max_split: int = 48):
+        from scipy.spatial import cKDTree
+
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        tri = self.vertices[self.faces]
+        self.tri = tri
+        centroid = tri.mean(axis=1)
+        radius = np.linalg.norm(tri - centroid[:, None], axis=2).max(axis=1)
+        site_r = max(float(np.percentile(radius, 50)), float(radius.max()) / max_split, 1e-300)
+        level = np.clip(np.ceil(radius / site_r).astype(np.int64), 1, max_split)
+        sites, owner = [centroid[level == 1]], [np.flatnonzero(level == 1)]
+        for n in np.unique(level[level > 1]):
+            ids = np.flatnonzero(level == n)
+            b = _subdivision_barycentrics(int(n))
+            sites.append(np.einsum("sk,tkd->tsd", b, tri[ids]).reshape(-1, 3))
+            owner.append(np.repeat(ids, len(b)))
+        self.owner = np.concatenate(owner)
+        self.radius = float((radius / level).max())
+        self.tree = cKDTree(np.concatenate(sites))
+
+    def query(self, queries: np.ndarray, k: int = 16) -> Closest:
+        queries = np.asarray(queries, dtype=np.float64)
+        nq = len(queries)
+        dist = np.full(nq, np.inf)
+        face = np.full(nq, -1, dtype=np.int64)
+        point = np.zeros((nq, 3))
+        bary = np.zeros((nq, 3))
+        todo = np.arange(nq)
+        n_sites = len(self.owner)
+        kk = min(k, n_sites)
+        while len(todo):
+            cd, ci = self.tree.query(queries[todo], k=kk)
+            cd = cd.reshape(len(todo), kk)
+            cand = self.owner[ci.reshape(len(todo), kk)]
+            q = np.repeat(queries[todo], kk, axis=0)
+            t = self.tri[cand.ravel()]
+            pt, b = point_triangle(q, t[:, 0], t[:, 1], t[:, 2])
+            d = np.linalg.norm(pt - q, axis=1).reshape(len(todo), kk)
+            j = np.argmin(d, axis=1)
+            rows = np.arange(len(todo))
+            sel = rows * kk + j
+            better = d[rows, j] < dist[todo]
+            ii = todo[better]
+            dist[ii] = d[rows, j][better]
+            face[ii] = cand[rows, j][better]
+            point[ii] = pt[sel][better]
+            bary[ii] = b[sel][better]
+            if kk >= n_sites:
+                break
+            # proven when the k-th site is farther than best distance + site radius
+            todo = todo[cd[:, -1] < dist[todo] + self.radius]
+            kk = min(n_sites, kk * 4)
+        return Closest(point, face, bary, dist)
+
+
+def closest_points(queries, vertices, faces) -> Closest:
+    """One-shot :meth:`ClosestPointIndex.query`."""
+    return ClosestPointIndex(vertices, faces).query(queries)
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0):
+    """Area-weighted uniform samples on a mesh: ``(points (count, 3), face (count,))`` (deterministic)."""
+    tri = np.asarray(vertices, dtype=np.float64)[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    rng = np.random.default_rng(seed)
+    f = rng.choice(len(faces), size=count, p=area / area.sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    # uniform barycentrics on a triangle
+    b = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    return np.einsum("ij,ijk->ik", b, tri[f]), f
