@@ -13,9 +13,12 @@ longitude 0 and local ``z`` longitude 90 degrees. A point of the lattice in loca
 ``(a sin(theta) cos(phi), b cos(theta), c sin(theta) sin(phi))`` with radii ``(a, b, c)``.
 
 How the ellipsoid is chosen automatically (:meth:`Ellipsoid.circumscribing`): the centre is the centre
-of the source's bounding box in the lattice frame, the radii are proportional to the bounding box's
-half extents (each at least 1% of the largest), scaled by the smallest factor that puts every source
-vertex inside, plus a margin (default 2%). Its orientation is the world frame with the pole along +Y
+of the source's bounding box in the lattice frame. The pole radius is the box's half height, raised only
+as far as needed (a) to put the first ring just inside the model's height range, since a ring above the
+model gets no destination from search lines in its own plane, and (b) so that the sideways radii need
+not exceed ``max_widening`` (3) times the box's half extents. The sideways radii are the box's half
+extents (each at least 1% of the largest) widened by the smallest factor that puts every source vertex
+inside, plus a margin (default 2%). The result circumscribes the source, as the paper requires. Its orientation is the world frame with the pole along +Y
 (the up axis of glTF and most OBJ files) unless the user gives ``up`` or a rotation: a fixed frame,
 not a principal-axis frame, so that the same lattice index lands on corresponding regions of different
 models.
@@ -79,11 +82,11 @@ def rotation_for_up(up: str) -> np.ndarray:
     if key not in axes:
         raise MorphInputError(f"up: expected one of x, y, z, -x, -y, -z, got {up!r}")
     i = axes[key]
-    # a right-handed frame: columns = world directions of local x, y, z
+    # a right-handed frame: columns = world directions of local x, y, z ("y" gives the identity)
     y = np.zeros(3)
     y[i] = sign
     x = np.zeros(3)
-    x[(i + 1) % 3] = 1.0
+    x[(i + 2) % 3] = 1.0
     z = np.cross(x, y)
     return np.stack([x, y, z], axis=1)
 
@@ -98,21 +101,32 @@ class Ellipsoid:
 
     @classmethod
     def circumscribing(cls, vertices: np.ndarray, world_from_local: np.ndarray | None = None,
-                       margin: float = 0.02, center=None, radii=None) -> "Ellipsoid":
+                       margin: float = 0.02, center=None, radii=None, rows: int = 64,
+                       max_widening: float = 3.0) -> "Ellipsoid":
         """The automatic ellipsoid (module docstring); ``center`` / ``radii`` override either part."""
         rot = np.eye(3) if world_from_local is None else np.asarray(world_from_local, dtype=np.float64)
         local = vertices @ rot  # local_from_world = rot.T, applied to row vectors
         if center is None:
-            c_local = 0.5 * (local.min(axis=0) + local.max(axis=0))
-            center = rot @ c_local
+            center = rot @ (0.5 * (local.min(axis=0) + local.max(axis=0)))
         center = np.asarray(center, dtype=np.float64)
         if radii is None:
             d = (vertices - center) @ rot
             half = np.maximum(np.abs(d).max(axis=0), 1e-12)
             half = np.maximum(half, 0.01 * half.max())
-            # smallest scale putting every vertex inside: max of the normalised radius
-            scale = float(np.sqrt(((d / half) ** 2).sum(axis=1)).max())
-            radii = half * scale * (1.0 + margin)
+            # normalised distance from the pole axis, and height, of every vertex
+            rho2 = (d[:, 0] / half[0]) ** 2 + (d[:, 2] / half[2]) ** 2
+            y = np.abs(d[:, 1])
+            # pole radius: just above the model's top so the first ring is still at the model's height
+            # (a ring above the model gets no destination from a search line in its own plane) ...
+            theta0 = np.pi / (rows + 1)
+            b = half[1] * (1.0 + min(margin, 0.5 * (1.0 / np.cos(theta0) - 1.0)))
+            # ... but raised where that would need a sideways radius above `max_widening` half extents
+            ok = rho2 < max_widening ** 2
+            b = max(b, float((y[ok] / np.sqrt(1.0 - rho2[ok] / max_widening ** 2)).max()))
+            # sideways radii: the smallest widening of the half extents that contains every vertex
+            alpha = float(np.sqrt(rho2 / np.maximum(1.0 - (y / b) ** 2, 1e-12)).max())
+            radii = np.array([half[0] * alpha, b, half[2] * alpha]) * (1.0 + margin)
+            radii[1] = b * (1.0 + 1e-9)
         return cls(center, np.asarray(radii, dtype=np.float64), rot)
 
     def contains(self, points: np.ndarray) -> np.ndarray:

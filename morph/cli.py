@@ -1,0 +1,81 @@
+"""The ``morph`` command: a thin layer over the package's functions.
+
+Exit status: 0 success, 1 failure, 2 bad input (file, scene, argument), 3 no usable backend.
+User errors print one line, ``morph: error: ...``, with no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import MorphError, MorphInputError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse prints usage + message otherwise)
+        raise MorphInputError(message)
+
+
+def _positive_int(flag):
+    def parse(text):
+        try:
+            return int(text)
+        except ValueError:
+            raise MorphInputError(f"{flag}: expected an integer, got {text!r}") from None
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="morph", description="Morph 3D models with the oval-spherical lattice method.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    f = sub.add_parser("fit", help="fit the ellipsoid lattice to one mesh")
+    f.add_argument("mesh", metavar="MESH", help="OBJ, PLY, GLB/glTF, STL or OFF file")
+    f.add_argument("--rows", type=_positive_int("--rows"), help="latitude rings (default 64)")
+    f.add_argument("--cols", type=_positive_int("--cols"), help="points per ring (default 128)")
+    f.add_argument("--texture", metavar="IMG", help="bind a base-colour texture (for files that do not reference one)")
+    f.add_argument("--settings", metavar="FILE", help="TOML file with a [fit] table")
+    f.add_argument("--stage", choices=("paper", "refined"),
+                   help="'paper': the paper's ray shrink alone; 'refined': followed by the refinement (default)")
+    f.add_argument("-o", "--output", metavar="LATTICE", help="lattice file to write (.npz)")
+    f.add_argument("--export", metavar="MESH", help="also write the lattice as a mesh (.ply, .obj, .glb)")
+    f.add_argument("--report", metavar="REPORT", help="write the fit report (JSON)")
+    f.add_argument("--heatmap", metavar="PNG", help="with --report: picture of the lattice coloured by distance")
+    f.add_argument("-q", "--quiet", action="store_true", help="no summary on the terminal")
+    return p
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = build_parser().parse_args(argv)
+        if args.command is None:
+            build_parser().print_help()
+            return 2
+        if args.command == "fit":
+            from .fit_file import fit_file
+            out = args.output
+            if out is None and args.export is None and args.report is None:
+                from pathlib import Path
+                out = Path(args.mesh).stem + ".lattice.npz"
+            _, rep = fit_file(args.mesh, args.rows, args.cols, args.texture, args.settings, out, args.export,
+                              args.report, args.heatmap, args.stage)
+            if not args.quiet:
+                from .report import summary
+                print(summary(rep))
+                for what, path in (("lattice", out), ("export", args.export), ("report", args.report),
+                                   ("heat map", args.heatmap)):
+                    if path:
+                        print(f"  wrote {what}: {path}")
+            return 0
+        return 2
+    except MorphError as exc:
+        print(f"morph: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("morph: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
