@@ -38,6 +38,14 @@ def triangle_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.stack(out, axis=1)
 
 
+def degenerate_faces(points: np.ndarray, faces: np.ndarray, diagonal: float) -> np.ndarray:
+    """Mask ``(m,)`` of degenerate triangles: area below 1e-12 of the squared diagonal or an angle
+    below 1e-3 degrees."""
+    t = points[faces]
+    area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    return (area <= 1e-12 * diagonal ** 2) | (triangle_angles(points, faces).min(axis=1) < 1e-3)
+
+
 def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
                  src_index: ClosestPointIndex | None = None, src_face_normals: np.ndarray | None = None) -> dict:
     """Degenerate / flipped counts and minimum-angle statistics of a triangle mesh."""
@@ -45,7 +53,7 @@ def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
     cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
     ang = triangle_angles(points, faces).min(axis=1)
-    degenerate = (area <= 1e-12 * diagonal ** 2) | (ang < 1e-3)
+    degenerate = degenerate_faces(points, faces, diagonal)
     out = {"faces": int(len(faces)), "degenerate": int(degenerate.sum()),
            "min_angle_deg": {"min": float(ang.min()), "p1": float(np.percentile(ang, 1)),
                              "p5": float(np.percentile(ang, 5)), "p50": float(np.percentile(ang, 50))},

@@ -67,9 +67,9 @@ class FitSettings:
         "choices": ("barycentric", "plain")})
     auto_arcs: bool = field(default=True, metadata={"doc": "split slices with misses into arcs automatically"})
     max_arcs: int = field(default=8, metadata={"doc": "most arcs per slice for automatic division", "range": (2, 64)})
-    refine: bool = field(default=False, metadata={
+    refine: bool = field(default=True, metadata={
         "doc": "run the refinement stage after the paper's ray shrink (false: the paper's stage alone)"})
-    refine_iterations: int = field(default=40, metadata={"doc": "refinement iterations", "range": (0, 1000)})
+    refine_iterations: int = field(default=12, metadata={"doc": "refinement solves (at most 12: the stiffness schedule)", "range": (0, 12)})
     reference: list[SliceReference] = field(default_factory=tuple, metadata={"doc": "per-slice reference points"})
     arc: list[Arc] = field(default_factory=tuple, metadata={"doc": "manual arc division"})
     destination: list[Destination] = field(default_factory=tuple, metadata={"doc": "explicit destinations"})

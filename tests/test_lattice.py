@@ -25,8 +25,9 @@ def test_winding_is_outward_and_no_degenerate_faces():
     t = p[lattice_faces(64, 128)] - e.center
     volume = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6
     assert 0.98 * (4 / 3 * np.pi * 2 * 1 * 0.5) < volume < 4 / 3 * np.pi * 2 * 1 * 0.5
-    q = face_quality(p, lattice_faces(64, 128), 4.0)
-    assert q["degenerate"] == 0
+    assert face_quality(p, lattice_faces(64, 128), 4.0)["degenerate"] == 0
+    sphere = ellipsoid_points(Ellipsoid(np.zeros(3), np.ones(3)), 64, 128)
+    q = face_quality(sphere, lattice_faces(64, 128), 2.0)
     # the unfitted lat-long lattice is at ~2.8 degrees next to its poles (360/128)
     assert 2.7 < q["min_angle_deg"]["min"] < 2.9
 

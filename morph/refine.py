@@ -1,0 +1,137 @@
+"""Refinement after the paper's ray shrink (stage 2), for shapes the search lines cannot follow.
+
+Why this method. The paper's search lines cannot reach the inside of a bowl, the underside of an
+overhang or the gap between legs (its Fig. 7-8, section 5.2 (2)); the stage-1 lattice then bridges
+those regions with long triangles between hits. Projection onto the nearest surface point alone
+(Blender's Shrinkwrap "nearest surface point", Kobbelt et al.'s shrink-wrapping projection step) keeps
+the bridges, because nothing pulls the lattice into regions that no lattice point is near. We use the
+template-fitting scheme of non-rigid ICP (Amberg et al. 2007, "Optimal step nonrigid ICP") with a
+two-sided data term, on the stage-1 lattice as the template:
+
+* **data, lattice -> source**: each lattice point wants to be at its nearest source sample whose normal
+  faces the same way (projected onto that sample's tangent plane);
+* **data, source -> lattice**: every source sample (dense, uniform by area, fixed seed, weighted by the
+  surface's curvature) is given to its nearest lattice point facing the same way; each point is also
+  pulled toward the centroid of its samples, i.e. one Lloyd step of a centroidal Voronoi tessellation
+  on the surface: a point bridging a gap owns the samples in the gap and is drawn into it, a clump
+  shares its samples and spreads, and cells shrink where the curvature (the detail) is;
+* **stiffness**: a membrane term ``alpha * |L v|^2`` (uniform Laplacian of the lattice graph) keeps the
+  lattice smooth and its triangles even; ``alpha`` decreases over a fixed schedule (stiff first, then
+  free), which is what lets the lattice move far without tearing;
+* each step is one sparse linear solve ``(W + alpha L^T L) v = W t`` (conjugate gradients from the
+  current positions); at the end every point goes to its exact closest source point (kept off it where
+  that would make a degenerate triangle), and takes that point's attributes with the fit's rules.
+
+Topology never changes; the start is the stage-1 lattice, so the layout is the paper's (the same
+lattice index on corresponding regions of different models); every step is invariant under rotating and
+scaling the source together with the lattice frame.
+
+Known limits (measured in ``benchmarks/``): folds inherited from stage 1 are not all untangled, so the
+flipped-face count is not yet zero on shapes with limbs; see the closing notes of the refinement issue.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .attributes import attributes_at
+from .closest import ClosestPointIndex, sample_surface
+from .lattice import STATUS_REFINED, Lattice, lattice_edges, lattice_faces, vertex_normals
+
+#: stiffness schedule of the membrane term (relative to the data weight), two solves each
+SCHEDULE = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)
+SOLVES_PER_STEP = 2
+LLOYD_WEIGHT = 0.5      # weight of the cell-centroid pull relative to the projection, per expected sample
+CANDIDATES = 8          # nearest neighbours searched for a compatible normal
+
+
+def _face_curvature(mesh) -> np.ndarray:
+    """Per-face curvature proxy ``(m,)``: mean angle (radians) between the face normal and its vertex
+    normals. Dimensionless, so invariant under scaling."""
+    fn = mesh.face_normals()
+    vn = mesh.normals[mesh.faces]
+    return np.arccos(np.clip(np.einsum("fd,fkd->fk", fn, vn), -1, 1)).mean(axis=1)
+
+
+def _first_compatible(cand_normals: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Index of the first candidate whose normal faces like ``normals`` (-1 if none)."""
+    ok = np.einsum("qkd,qd->qk", cand_normals, normals) > 0.0
+    return np.where(ok.any(axis=1), np.argmax(ok, axis=1), -1)
+
+
+def _membrane(edges: np.ndarray, n: int):
+    from scipy.sparse import coo_matrix, diags
+
+    adj = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                     shape=(n, n)).tocsr()
+    deg = np.asarray(adj.sum(axis=1)).ravel()
+    lap = (diags(np.ones(n)) - diags(1.0 / deg) @ adj).tocsr()  # uniform Laplacian, rows sum to 0
+    return (lap.T @ lap).tocsr()
+
+
+def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None,
+           samples: int | None = None, seed: int = 0):
+    """Refine ``lattice`` onto ``mesh``; returns ``(new lattice, stats dict)``."""
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import cg
+    from scipy.spatial import cKDTree
+
+    t0 = time.perf_counter()
+    faces = lattice_faces(lattice.rows, lattice.cols)
+    n = lattice.n_points
+    ns = samples or 2 * n
+    valid = mesh.face_areas() > 0
+    pts, sf = sample_surface(mesh.vertices, mesh.faces[valid], ns, seed=seed)
+    sf = np.flatnonzero(valid)[sf]
+    sn = mesh.face_normals()[sf]
+    curv = _face_curvature(mesh)[sf]
+    weight = np.minimum(1.0 + 4.0 * curv / max(float(np.percentile(curv, 90)), 1e-9), 5.0)
+    tree_s = cKDTree(pts)
+    reg = _membrane(lattice_edges(lattice.rows, lattice.cols), n)
+    expected = ns / n
+    schedule = SCHEDULE if settings.refine_iterations else ()
+    steps = [a for a in schedule for _ in range(SOLVES_PER_STEP)][: settings.refine_iterations]
+    v = lattice.positions.copy()
+    empty = []
+    for alpha in steps:
+        ln = vertex_normals(v, faces)
+        # lattice -> source: nearest compatible sample, onto its tangent plane
+        _, cs = tree_s.query(v, k=CANDIDATES)
+        j = cs[np.arange(n), np.maximum(_first_compatible(sn[cs], ln), 0)]
+        proj = v - sn[j] * np.einsum("ij,ij->i", v - pts[j], sn[j])[:, None]
+        # source -> lattice: samples to the nearest compatible lattice point; cell centroids
+        _, cand = cKDTree(v).query(pts, k=CANDIDATES)
+        first = _first_compatible(ln[cand], sn)
+        has = first >= 0
+        owner = cand[np.flatnonzero(has), first[has]]
+        w = weight[has]
+        acc = np.zeros((n, 3))
+        np.add.at(acc, owner, pts[has] * w[:, None])
+        mass = np.bincount(owner, weights=w, minlength=n)
+        centroid = acc / np.maximum(mass, 1e-300)[:, None]
+        c = LLOYD_WEIGHT * mass / expected
+        target = (proj + c[:, None] * centroid) / (1 + c)[:, None]
+        wd = 1 + c
+        a_mat = (diags(wd) + alpha * reg).tocsr()
+        rhs = wd[:, None] * target
+        v = np.stack([cg(a_mat, rhs[:, d], x0=v[:, d], rtol=1e-5, maxiter=50)[0] for d in range(3)], axis=1)
+        empty.append(float((mass == 0).mean()))
+    closest = closest or ClosestPointIndex(mesh.vertices, mesh.faces)
+    c = closest.query(v)
+    out_pos = c.point.copy()
+    # keep points off the surface where snapping them would collapse a triangle
+    from .report import degenerate_faces
+    bad = degenerate_faces(out_pos, faces, mesh.diagonal)
+    if bad.any():
+        idx = np.unique(faces[bad])
+        out_pos[idx] = v[idx]
+    at = attributes_at(mesh, c.face, c.bary, settings.vertex_average)
+    out = lattice.replace(positions=out_pos, normals=at.normals, colors=at.colors, uv=at.uv,
+                          status=np.full(n, STATUS_REFINED, dtype=np.int8), color_case=at.case,
+                          face=c.face, bary=c.bary, material=at.material)
+    return out, {"method": "two-sided non-rigid ICP with Lloyd pull and membrane stiffness schedule",
+                 "iterations": len(steps), "samples": ns, "stiffness": list(steps),
+                 "empty_cells_last": empty[-1] if empty else None,
+                 "time_ms": (time.perf_counter() - t0) * 1e3}
