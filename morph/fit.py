@@ -122,7 +122,8 @@ def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, 
     * ``k = 2 .. max_arcs`` equal arcs (two phase offsets), each arc's reference the mean of its lattice
       points (the paper's rule on an arc) or the inside point nearest to that mean.
 
-    The division that gives the most missing points a destination is kept; points that had one keep it.
+    The first division (in that order) within 2% of the most missing points given a destination is kept;
+    points that had one keep it.
     Returns ``(refs, face, t, bary, rescued_mask, arcs_per_row, rays)``."""
     ring_face = face[: rows * cols].reshape(rows, cols)
     rows_missing = [r for r in range(rows) if (ring_face[r] < 0).any() and r not in manual_rows]
@@ -157,11 +158,16 @@ def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, 
     f = f.reshape(len(configs), cols)
     t = t.reshape(len(configs), cols)
     b = b.reshape(len(configs), cols, 3)
+    gains = ((f >= 0) & (ring_face[[r for r, _, _ in configs]] < 0)).sum(axis=1)
+    top: dict = {}
+    for ci, (r, _, _) in enumerate(configs):
+        top[r] = max(top.get(r, 0), int(gains[ci]))
+    # the first division in order of preference within 2% of the best gain: a grazing ray more or
+    # less (float rounding of a rotated copy) must not switch a whole slice to another division
     best: dict = {}
     for ci, (r, k, ref) in enumerate(configs):
-        gain = int(((f[ci] >= 0) & (ring_face[r] < 0)).sum())
-        if gain > 0 and (r not in best or gain > best[r][0]):
-            best[r] = (gain, ci, k)
+        if r not in best and top[r] > 0 and gains[ci] >= 0.98 * top[r]:
+            best[r] = (int(gains[ci]), ci, k)
     arc_rows = {}
     for r, (gain, ci, k) in best.items():
         cols_ok = np.flatnonzero((ring_face[r] < 0) & (f[ci] >= 0))
@@ -206,12 +212,11 @@ def harmonic_fill(values: np.ndarray, known: np.ndarray, edges: np.ndarray) -> n
 def _graph_distance(edges: np.ndarray, n: int, source: int, limit: int) -> np.ndarray:
     """Hop distance ``(n,)`` from ``source`` over the lattice graph (``limit + 1`` beyond ``limit``)."""
     from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import breadth_first_order, shortest_path
+    from scipy.sparse.csgraph import dijkstra
 
     a = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
                    shape=(n, n)).tocsr()
-    del breadth_first_order
-    d = shortest_path(a, unweighted=True, indices=source, limit=limit)
+    d = dijkstra(a, unweighted=True, indices=source, limit=limit + 0.5)
     return np.where(np.isfinite(d), d, limit + 1)
 
 

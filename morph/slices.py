@@ -78,6 +78,7 @@ class SliceCutter:
             xs = np.sort(q0[:, 0] + (zc - q0[:, 1]) / (q1[:, 1] - q0[:, 1]) * (q1[:, 0] - q0[:, 0]))
             pairs = xs[: len(xs) // 2 * 2].reshape(-1, 2)
             best = pairs[np.argmax(pairs[:, 1] - pairs[:, 0])]
-            local = np.array([0.5 * (best[0] + best[1]), height, zc])
-            out.append(local @ self.rot.T + self.center)
-        return out
+            out.append(np.array([0.5 * (best[0] + best[1]), height, zc]))
+        # a canonical order in the lattice frame (by longitude), independent of vertex numbering
+        out.sort(key=lambda q: (np.arctan2(q[2], q[0]), q[0] ** 2 + q[2] ** 2))
+        return [q @ self.rot.T + self.center for q in out]
