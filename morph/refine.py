@@ -61,6 +61,15 @@ def _first_compatible(cand_normals: np.ndarray, normals: np.ndarray) -> np.ndarr
     return np.where(ok.any(axis=1), np.argmax(ok, axis=1), -1)
 
 
+def _neighbour_mean(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Mean of each point's neighbours on the lattice graph ``(n, 3)``."""
+    acc = np.zeros_like(points)
+    np.add.at(acc, edges[:, 0], points[edges[:, 1]])
+    np.add.at(acc, edges[:, 1], points[edges[:, 0]])
+    deg = np.bincount(edges.ravel(), minlength=len(points))[:, None]
+    return acc / np.maximum(deg, 1)
+
+
 def _membrane(edges: np.ndarray, n: int):
     from scipy.sparse import coo_matrix, diags
 
@@ -127,10 +136,22 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     if bad.any():
         idx = np.unique(faces[bad])
         out_pos[idx] = v[idx]
-    at = attributes_at(mesh, c.face, c.bary, settings.vertex_average)
+    edges = lattice_edges(lattice.rows, lattice.cols)
+    for _ in range(20):  # still collapsed: relax those corners toward their neighbours' mean
+        bad = degenerate_faces(out_pos, faces, mesh.diagonal)
+        if not bad.any():
+            break
+        idx = np.unique(faces[bad])
+        out_pos[idx] += 0.5 * (_neighbour_mean(out_pos, edges)[idx] - out_pos[idx])
+    off = np.flatnonzero(np.any(out_pos != c.point, axis=1))
+    face, bary = c.face.copy(), c.bary.copy()
+    if len(off):  # points kept off the surface take the attributes of their own closest point
+        c2 = closest.query(out_pos[off])
+        face[off], bary[off] = c2.face, c2.bary
+    at = attributes_at(mesh, face, bary, settings.vertex_average)
     out = lattice.replace(positions=out_pos, normals=at.normals, colors=at.colors, uv=at.uv,
                           status=np.full(n, STATUS_REFINED, dtype=np.int8), color_case=at.case,
-                          face=c.face, bary=c.bary, material=at.material)
+                          face=face, bary=bary, material=at.material)
     return out, {"method": "two-sided non-rigid ICP with Lloyd pull and membrane stiffness schedule",
                  "iterations": len(steps), "samples": ns, "stiffness": list(steps),
                  "empty_cells_last": empty[-1] if empty else None,

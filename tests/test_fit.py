@@ -117,9 +117,10 @@ def test_acceptance_meshes(assets, path, texture):
     factor = mesh.materials[0].color
     assert (lat.color_case == 1).all()
     assert np.allclose(lat.colors, independent_texture_lookup(image, lat.uv) * factor, atol=1e-6)
-    # positions lie on the source (the face at the stored barycentrics)
-    on = np.einsum("kj,kjd->kd", lat.bary, mesh.vertices[mesh.faces[lat.face]])
-    assert np.abs(on - lat.positions).max() < 1e-3 * mesh.diagonal
+    # positions lie on the source at the stored face and barycentrics (a few corners of would-be
+    # collapsed triangles are kept just off it)
+    on = np.linalg.norm(np.einsum("kj,kjd->kd", lat.bary, mesh.vertices[mesh.faces[lat.face]]) - lat.positions, axis=1)
+    assert (on < 1e-9 * mesh.diagonal).mean() > 0.999 and on.max() < 5e-3 * mesh.diagonal
 
 
 def test_rotated_and_scaled_source_gives_the_rotated_lattice(assets):
