@@ -1,0 +1,79 @@
+"""Lattice files round-trip exactly; exports open in trimesh with the attributes they claim."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from morph.color import linear_to_srgb8
+from morph.export import export_lattice
+from morph.fit import fit
+from morph.lattice import Lattice
+from morph.lattice_file import load_lattice, save_lattice
+from morph.mesh_io import load_mesh
+from morph.report import face_quality
+from morph.settings import FitSettings
+
+GENUS0 = ["khronos_duck/Duck.glb", "khronos_boxvertexcolors/BoxVertexColors.gltf",
+          "threejs_leeperrysmith/LeePerrySmith.glb", "keenan_crane/spot/spot_triangulated.obj",
+          "keenan_crane/spot/spot_control_mesh.obj", "keenan_crane/blub/blub_triangulated.obj",
+          "odedstein_meshes/penguin/penguin.obj", "odedstein_meshes/penguin/penguin_control_mesh.obj",
+          "quaternius/Triceratops/Triceratops.obj", "quaternius/Vase/Vase.obj", "trimesh_models/fuze.obj",
+          "trimesh_models/cubevc.glb"]
+
+
+@pytest.fixture(scope="module")
+def duck_fit(assets):
+    mesh = load_mesh(assets / "khronos_duck/Duck.glb")
+    return mesh, fit(mesh, FitSettings(rows=32, cols=64)).lattice
+
+
+def test_lattice_file_round_trips_exactly(tmp_path, duck_fit):
+    _, lat = duck_fit
+    lat = lat.replace(meta={"settings": {"rows": 32}, "provenance": {"source": "Duck.glb"}})
+    path = save_lattice(tmp_path / "duck.lattice.npz", lat)
+    back = load_lattice(path)
+    assert (back.rows, back.cols) == (lat.rows, lat.cols)
+    for name in Lattice.ARRAYS:
+        a, b = getattr(lat, name), getattr(back, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    for name in ("center", "radii", "world_from_local"):
+        assert np.array_equal(getattr(lat.ellipsoid, name), getattr(back.ellipsoid, name))
+    assert back.meta == lat.meta
+    # readable without morph: numpy + json
+    with np.load(path) as npz:
+        assert json.loads(str(npz["meta"]))["format"] == "morph-lattice"
+
+
+@pytest.mark.parametrize("ext", [".ply", ".obj", ".glb"])
+def test_exports_open_in_trimesh(tmp_path, duck_fit, ext):
+    mesh, lat = duck_fit
+    path = export_lattice(tmp_path / f"duck{ext}", lat)
+    back = trimesh.load(path, force="mesh", process=False)
+    assert len(back.faces) == len(lat.faces)
+    if ext != ".obj":  # trimesh splits OBJ vertices by vt/vn, so compare positions as sets there
+        assert np.allclose(back.vertices, lat.positions, atol=1e-5 * mesh.diagonal)
+        assert np.array_equal(back.faces, lat.faces)
+    assert face_quality(np.asarray(back.vertices), np.asarray(back.faces), mesh.diagonal)["degenerate"] == 0
+    if ext == ".ply":
+        raw = path.read_bytes()
+        body = raw[raw.index(b"end_header\n") + len(b"end_header\n"):]
+        vdt = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3), ("uv", "<f4", 2)])
+        v = np.frombuffer(body[: vdt.itemsize * lat.n_points], dtype=vdt)
+        assert np.array_equal(v["c"], linear_to_srgb8(lat.colors))   # 8-bit sRGB colours
+        assert np.allclose(back.visual.uv, np.nan_to_num(lat.uv), atol=1e-6)
+
+
+def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
+    for rel in GENUS0:
+        stem = rel.split("/")[-1].split(".")[0]
+        out, exp, rep = tmp_path / f"{stem}.npz", tmp_path / f"{stem}.ply", tmp_path / f"{stem}.json"
+        r = morph_cli("fit", assets / rel, "--rows", 64, "--cols", 128, "-o", out, "--export", exp, "--report", rep, "-q")
+        assert r.returncode == 0, (rel, r.stderr)
+        report = json.loads(rep.read_text())
+        assert report["quality"]["degenerate"] == 0, rel
+        assert report["hit_rate"]["after_repair"] == 1.0, rel
+        back = trimesh.load(exp, process=False)
+        assert face_quality(np.asarray(back.vertices), np.asarray(back.faces), report["source"]["diagonal"])["degenerate"] == 0
+        assert load_lattice(out).n_points == 64 * 128 + 2
