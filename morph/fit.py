@@ -112,73 +112,91 @@ def _arc_labels(cols: int, k: int, offset: float) -> np.ndarray:
     return (((np.arange(cols) + shift) % cols) * k) // cols
 
 
-def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, manual_rows, ellipsoid):
-    """Paper Fig. 5, automatic. For each slice with points that got no destination, candidate
-    divisions are cast in one batch, in this order of preference:
-
-    * one reference point per slice at an inside point of each loop of the source's cross-section
-      (:mod:`morph.slices`);
-    * each point toward the nearest such inside point (arcs = runs of equal reference);
-    * ``k = 2 .. max_arcs`` equal arcs (two phase offsets), each arc's reference the mean of its lattice
-      points (the paper's rule on an arc) or the inside point nearest to that mean.
-
-    The first division (in that order) within 2% of the most missing points given a destination is kept;
-    points that had one keep it.
-    Returns ``(refs, face, t, bary, rescued_mask, arcs_per_row, rays)``."""
-    ring_face = face[: rows * cols].reshape(rows, cols)
-    rows_missing = [r for r in range(rows) if (ring_face[r] < 0).any() and r not in manual_rows]
-    configs = []                                          # (row, arcs, per-column reference (cols, 3))
-    for r in rows_missing:
-        ring = points[r * cols:(r + 1) * cols]
-        height = float(((ring[0] - ellipsoid.center) @ ellipsoid.world_from_local)[1])
-        inside = np.array(cutter.inside_points(height)) if cutter is not None else np.zeros((0, 3))
+def _division_candidates(points, r, cols, max_arcs, inside, equal_arcs: bool):
+    """Candidate divisions of row slice ``r``: ``[(arcs, per-column reference (cols, 3)), ...]`` in order
+    of preference (see :func:`auto_arc_division`)."""
+    ring = points[r * cols:(r + 1) * cols]
+    out = []
+    if not equal_arcs:
         for q in inside:
-            configs.append((r, 1, np.broadcast_to(q, (cols, 3))))
+            out.append((1, np.broadcast_to(q, (cols, 3))))
         if len(inside) > 1:
             nearest = np.argmin(np.linalg.norm(ring[:, None] - inside[None], axis=2), axis=1)
-            runs = int((nearest != np.roll(nearest, 1)).sum()) or 1
-            configs.append((r, runs, inside[nearest]))
-        for k in range(2, max_arcs + 1):
-            for off in (0.0, 0.5):
-                lab = _arc_labels(cols, k, off)
-                mean = np.stack([ring[lab == a].mean(axis=0) for a in range(k)])
-                configs.append((r, k, mean[lab]))
-                if len(inside):
-                    snapped = inside[np.argmin(np.linalg.norm(mean[:, None] - inside[None], axis=2), axis=1)]
-                    configs.append((r, k, snapped[lab]))
+            out.append((int((nearest != np.roll(nearest, 1)).sum()) or 1, inside[nearest]))
+        return out
+    for k in range(2, max_arcs + 1):
+        for off in (0.0, 0.5):
+            lab = _arc_labels(cols, k, off)
+            mean = np.stack([ring[lab == a].mean(axis=0) for a in range(k)])
+            out.append((k, mean[lab]))
+            if len(inside):
+                out.append((k, inside[np.argmin(np.linalg.norm(mean[:, None] - inside[None], axis=2), axis=1)][lab]))
+    return out
+
+
+def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, manual_rows, ellipsoid):
+    """Paper Fig. 5, automatic. For each slice with points that got no destination, candidate
+    divisions are cast in batches, in this order of preference:
+
+    1. one reference point per slice at an inside point of each loop of the source's cross-section
+       (:mod:`morph.slices`), and each point toward the nearest such inside point (arcs = runs of equal
+       reference); one batch for all slices;
+    2. only for slices that (1) did not complete: ``k = 2 .. max_arcs`` equal arcs (two phase offsets),
+       each arc's reference the mean of its lattice points (the paper's rule on an arc) or the inside
+       point nearest to that mean; one more batch.
+
+    The first division (in that order) within 2% of the most missing points given a destination is kept
+    (a grazing ray more or less must not switch a whole slice to another division); points that had a
+    destination keep it. Returns ``(refs, face, t, bary, rescued_mask, arcs_per_row, rays)``."""
+    ring_face = face[: rows * cols].reshape(rows, cols)
+    missing_rows = [r for r in range(rows) if (ring_face[r] < 0).any() and r not in manual_rows]
+    inside = {}
+    for r in missing_rows:
+        height = float(((points[r * cols] - ellipsoid.center) @ ellipsoid.world_from_local)[1])
+        inside[r] = np.array(cutter.inside_points(height)).reshape(-1, 3) if cutter is not None else np.zeros((0, 3))
     out_refs, out_face = refs.copy(), face.copy()
     out_t = np.full(len(face), np.nan)
     out_b = np.zeros((len(face), 3))
     new = np.zeros(len(face), dtype=bool)
-    if not configs:
-        return out_refs, out_face, out_t, out_b, new, {}, 0
-    origins = np.concatenate([points[r * cols:(r + 1) * cols] for r, _, _ in configs])
-    targets = np.concatenate([ref for _, _, ref in configs])
-    t, f, b = cast_search_lines(caster, origins, targets)
-    f = f.reshape(len(configs), cols)
-    t = t.reshape(len(configs), cols)
-    b = b.reshape(len(configs), cols, 3)
-    gains = ((f >= 0) & (ring_face[[r for r, _, _ in configs]] < 0)).sum(axis=1)
-    top: dict = {}
-    for ci, (r, _, _) in enumerate(configs):
-        top[r] = max(top.get(r, 0), int(gains[ci]))
-    # the first division in order of preference within 2% of the best gain: a grazing ray more or
-    # less (float rounding of a rotated copy) must not switch a whole slice to another division
-    best: dict = {}
-    for ci, (r, k, ref) in enumerate(configs):
-        if r not in best and top[r] > 0 and gains[ci] >= 0.98 * top[r]:
-            best[r] = (int(gains[ci]), ci, k)
-    arc_rows = {}
-    for r, (gain, ci, k) in best.items():
-        cols_ok = np.flatnonzero((ring_face[r] < 0) & (f[ci] >= 0))
+    arc_rows: dict = {}
+    rays = 0
+    todo = missing_rows
+    for equal_arcs in (False, True):
+        configs = [(r, k, ref) for r in todo
+                   for k, ref in _division_candidates(points, r, cols, max_arcs, inside[r], equal_arcs)]
+        if not configs:
+            continue
+        origins = np.concatenate([points[r * cols:(r + 1) * cols] for r, _, _ in configs])
+        t, f, b = cast_search_lines(caster, origins, np.concatenate([ref for _, _, ref in configs]))
+        rays += 2 * len(origins)
+        f = f.reshape(len(configs), cols)
+        t = t.reshape(len(configs), cols)
+        b = b.reshape(len(configs), cols, 3)
+        gains = ((f >= 0) & (ring_face[[r for r, _, _ in configs]] < 0)).sum(axis=1)
+        top: dict = {}
+        for ci, (r, _, _) in enumerate(configs):
+            top[r] = max(top.get(r, 0), int(gains[ci]))
+        chosen: dict = {}
+        for ci, (r, k, _) in enumerate(configs):
+            if r not in chosen and top[r] > 0 and gains[ci] >= 0.98 * top[r]:
+                chosen[r] = ci
+        for r, ci in chosen.items():
+            previous = arc_rows.get(r)
+            if previous is not None and previous[0] >= gains[ci]:
+                continue
+            arc_rows[r] = (int(gains[ci]), configs[ci][1], configs[ci][2], f[ci], t[ci], b[ci])
+        todo = [r for r in todo if r not in arc_rows or arc_rows[r][0] < int((ring_face[r] < 0).sum())]
+        if not todo:
+            break
+    for r, (gain, k, ref, f, t, b) in arc_rows.items():
+        cols_ok = np.flatnonzero((ring_face[r] < 0) & (f >= 0))
         idx = r * cols + cols_ok
-        out_refs[idx] = configs[ci][2][cols_ok]
-        out_face[idx] = f[ci, cols_ok]
-        out_t[idx] = t[ci, cols_ok]
-        out_b[idx] = b[ci, cols_ok]
+        out_refs[idx] = ref[cols_ok]
+        out_face[idx] = f[cols_ok]
+        out_t[idx] = t[cols_ok]
+        out_b[idx] = b[cols_ok]
         new[idx] = True
-        arc_rows[int(r)] = int(k)
-    return out_refs, out_face, out_t, out_b, new, arc_rows, 2 * len(origins)
+    return out_refs, out_face, out_t, out_b, new, {int(r): int(v[1]) for r, v in arc_rows.items()}, rays
 
 
 def harmonic_fill(values: np.ndarray, known: np.ndarray, edges: np.ndarray) -> np.ndarray:
@@ -315,11 +333,12 @@ def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
     known = face >= 0
     if not known.all():
         missing = ~known
-        positions = harmonic_fill(positions, known, edges)
-        colors = harmonic_fill(colors, known, edges)
-        normals = harmonic_fill(normals, known, edges)
+        # one solve for positions, colours, normals and UVs together
+        stacked = harmonic_fill(np.hstack([positions, colors, normals, np.nan_to_num(uv)]), known, edges)
+        positions, colors, normals = stacked[:, 0:3], stacked[:, 3:6], stacked[:, 6:9]
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-        uv = harmonic_fill(np.nan_to_num(uv), known, edges) if mesh.uv is not None else uv
+        if mesh.uv is not None:
+            uv = stacked[:, 9:11]
         status[missing] = STATUS_INTERPOLATED
         case[missing] = CASE_NONE
     stats.hit_rate_final = float((status != STATUS_MISS).mean())

@@ -254,12 +254,16 @@ def load_mesh(path: str | Path, texture: str | Path | None = None) -> SourceMesh
     return mesh
 
 
-def weld(vertices: np.ndarray, faces: np.ndarray, tol: float = 1e-9):
+def weld(vertices: np.ndarray, faces: np.ndarray, tol: float = 1e-6):
     """Merge vertices at (nearly) equal positions: ``(vertices', faces')``. Files split vertices at UV
-    and normal seams; topology (genus, boundaries, bodies) is only meaningful after welding."""
+    and normal seams; topology (genus, boundaries, bodies) is only meaningful after welding.
+    Positions are snapped to a grid of ``tol`` times the largest extent (one 1-D sort)."""
+    lo = vertices.min(axis=0)
     scale = max(float(np.ptp(vertices, axis=0).max()), 1e-300)
-    keys = np.round(vertices / (tol * scale)).astype(np.int64)
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    cells = np.round((vertices - lo) / (tol * scale)).astype(np.int64)
+    span = int(round(1.0 / tol)) + 2
+    key = (cells[:, 0] * span + cells[:, 1]) * span + cells[:, 2]
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     return vertices[first], inverse.reshape(-1)[faces]
 
 
@@ -284,7 +288,7 @@ def topology(mesh: SourceMesh) -> dict:
     f = f[area_ok]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    uniq, counts = np.unique(edges[:, 0] * (len(v) + 1) + edges[:, 1], return_counts=True)
     used = np.unique(f)
     bodies = int(connected_components(f, len(v)).max() + 1) if len(f) else 0
     euler = int(len(used) - len(uniq) + len(f))

@@ -33,10 +33,11 @@ class SliceCutter:
         self.faces = welded_faces
         edges = np.sort(np.stack([welded_faces[:, [0, 1]], welded_faces[:, [1, 2]], welded_faces[:, [2, 0]]], 1), 2)
         flat = edges.reshape(-1, 2)
-        self.edge_keys, inv = np.unique(flat, axis=0, return_inverse=True)
+        n_w = int(welded_faces.max()) + 1
+        keys, inv = np.unique(flat[:, 0] * n_w + flat[:, 1], return_inverse=True)
+        self.edge_keys = np.stack([keys // n_w, keys % n_w], axis=1)
         self.face_edges = inv.reshape(-1, 3)                     # (m, 3) edge id per face side
         # welded positions: take the first vertex of each welded id
-        n_w = int(welded_faces.max()) + 1
         pos = np.zeros((n_w, 3))
         pos[welded_faces.ravel()] = self.local[faces.ravel()]
         self.pos = pos
