@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--report", metavar="REPORT", help="write the fit report (JSON)")
     f.add_argument("--heatmap", metavar="PNG", help="with --report: picture of the lattice coloured by distance")
     f.add_argument("-q", "--quiet", action="store_true", help="no summary on the terminal")
+    d = sub.add_parser("demo", help="fit, morph and render a scene file end to end (the README's main job)")
+    d.add_argument("scene", metavar="SCENE", nargs="?", default="scenes/paper_demo.toml", help="scene TOML")
+    d.add_argument("-o", "--output", metavar="DIR", default="out/demo", help="output folder (default out/demo)")
     return p
 
 
@@ -67,6 +70,13 @@ def main(argv=None) -> int:
                                    ("heat map", args.heatmap)):
                     if path:
                         print(f"  wrote {what}: {path}")
+            return 0
+        if args.command == "demo":
+            from render.sequence import run_demo
+            res = run_demo(args.scene, args.output)
+            print(f"rendered {res['frames']} frames in {res['seconds']:.0f} s ({res['mean_frame_s']:.2f} s per frame)")
+            print(f"  frames (OpenEXR, linear): {res['frames_dir']}/morph.####.exr")
+            print(f"  contact sheet: {res['contact_sheet']}")
             return 0
         return 2
     except MorphError as exc:

@@ -77,3 +77,15 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
         back = trimesh.load(exp, process=False)
         assert face_quality(np.asarray(back.vertices), np.asarray(back.faces), report["source"]["diagonal"])["degenerate"] == 0
         assert load_lattice(out).n_points == 64 * 128 + 2
+
+
+def test_heatmap_picture(tmp_path, assets, morph_cli):
+    from PIL import Image
+    r = morph_cli("fit", assets / "khronos_duck/Duck.glb", "--rows", 32, "--cols", 64, "--report", tmp_path / "r.json",
+                  "--heatmap", tmp_path / "h.png", "-q")
+    assert r.returncode == 0, r.stderr
+    img = np.asarray(Image.open(tmp_path / "h.png").convert("RGB"))
+    assert img.shape[1] == 2 * (img.shape[0] - 24)
+    left, right = img[:, : img.shape[1] // 2], img[:, img.shape[1] // 2:]
+    assert left.std() > 10 and right.std() > 10          # both panels are drawn
+    assert (right[..., 2] > right[..., 1]).mean() > 0.05  # distance colours (blue end of the ramp) present

@@ -1,0 +1,58 @@
+"""Interpolating fitted lattices that share one topology (paper section 4), as pure functions.
+
+Each keyframe lattice is first placed in a normalised frame (centred on its bounding-box centre,
+scaled to unit diagonal): its ``world_from_part`` frame is that translation and scale. Per time step
+the shapes are interpolated in the normalised frame and placed by the interpolated frame: translation
+linearly, scale geometrically. Colours are interpolated in linear light; normals are interpolated and
+renormalised (cheap and smooth; they are recomputed by the renderer only where the user asks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lattice import Lattice
+
+
+@dataclass(frozen=True, eq=False)
+class Keyframe:
+    """A lattice in its normalised frame: ``local`` ``(n, 3)``, ``colors``, ``normals``, and the frame
+    ``translation`` ``(3,)`` and uniform ``scale`` that place it in the world."""
+
+    local: np.ndarray
+    colors: np.ndarray
+    normals: np.ndarray
+    translation: np.ndarray
+    scale: float
+
+
+def keyframe(lattice: Lattice) -> Keyframe:
+    p = lattice.positions
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    scale = float(np.linalg.norm(hi - lo))
+    return Keyframe((p - centre) / scale, lattice.colors, lattice.normals, centre, scale)
+
+
+def blend(a: Keyframe, b: Keyframe, t: float, place: bool = True):
+    """Positions, colours and normals at ``t`` in [0, 1] between two keyframes (``t=0`` gives ``a``
+    exactly, ``t=1`` gives ``b``). With ``place=False`` the result stays in the normalised frame."""
+    local = (1.0 - t) * a.local + t * b.local
+    colors = (1.0 - t) * a.colors + t * b.colors
+    normals = (1.0 - t) * a.normals + t * b.normals
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    if t == 0.0:
+        local, colors, normals = a.local, a.colors, a.normals
+    elif t == 1.0:
+        local, colors, normals = b.local, b.colors, b.normals
+    if not place:
+        return local, colors, normals
+    scale = a.scale ** (1.0 - t) * b.scale ** t
+    translation = (1.0 - t) * a.translation + t * b.translation
+    return local * scale + translation, colors, normals
+
+
+def smoothstep(t: float) -> float:
+    return t * t * (3.0 - 2.0 * t)
