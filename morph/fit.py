@@ -127,7 +127,9 @@ def _division_candidates(points, r, cols, max_arcs, inside, equal_arcs: bool):
     for k in range(2, max_arcs + 1):
         for off in (0.0, 0.5):
             lab = _arc_labels(cols, k, off)
-            mean = np.stack([ring[lab == a].mean(axis=0) for a in range(k)])
+            sums = np.zeros((k, 3))
+            np.add.at(sums, lab, ring)
+            mean = sums / np.bincount(lab, minlength=k)[:, None]
             out.append((k, mean[lab]))
             if len(inside):
                 out.append((k, inside[np.argmin(np.linalg.norm(mean[:, None] - inside[None], axis=2), axis=1)][lab]))
