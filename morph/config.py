@@ -122,13 +122,3 @@ def to_dict(obj) -> dict:
             return [plain(x) for x in v]
         return v
     return plain(obj)
-
-
-def describe(cls) -> str:
-    """One line per field: name, type, default and its documentation (for ``--help`` and the README)."""
-    lines = []
-    for f in dataclasses.fields(cls):
-        default = f.default if f.default is not dataclasses.MISSING else (
-            f.default_factory() if f.default_factory is not dataclasses.MISSING else "required")
-        lines.append(f"{f.name} = {default!r}: {f.metadata.get('doc', '')}")
-    return "\n".join(lines)

@@ -36,10 +36,9 @@ import numpy as np
 
 from .attributes import attributes_at
 from .closest import ClosestPointIndex
-from .errors import MorphInputError
 from .lattice import (STATUS_ARC, STATUS_DESTINATION, STATUS_HIT, STATUS_INTERPOLATED, STATUS_MISS,
                       STATUS_PINNED, CASE_NONE, Ellipsoid, Lattice, ellipsoid_points, lattice_edges,
-                      lattice_faces, ring_index, rotation_for_up, rotation_from_euler_deg, vertex_normals)
+                      lattice_faces, rotation_for_up, rotation_from_euler_deg, vertex_normals)
 from .mesh_io import SourceMesh
 from .settings import FitSettings
 
@@ -380,11 +379,3 @@ def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
         lattice = lattice.replace(normals=vertex_normals(lattice.positions, lattice_faces(rows, cols)))
     stats.timings_ms["total"] = (time.perf_counter() - t_start) * 1e3
     return FitResult(lattice, stats)
-
-
-def check_fit_inputs(rows, cols) -> None:
-    """Argument-level checks shared by the CLI and the Python entry point."""
-    from .lattice import check_resolution
-    check_resolution(rows, cols)
-    if rows is None:  # pragma: no cover - unreachable, keeps linters quiet
-        raise MorphInputError("rows: missing")

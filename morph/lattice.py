@@ -196,19 +196,6 @@ def lattice_edges(rows: int, cols: int) -> np.ndarray:
     return e
 
 
-def lattice_uv(rows: int, cols: int) -> np.ndarray:
-    """The lattice's own parametric (u, v) ``(n, 2)``: u = longitude / 2pi, v = 1 - theta / pi (v up)."""
-    theta, phi = angles(rows, cols)
-    u = np.broadcast_to(phi / (2 * np.pi), (rows, cols)).reshape(-1)
-    v = np.broadcast_to(1.0 - theta[:, None] / np.pi, (rows, cols)).reshape(-1)
-    return np.concatenate([np.stack([u, v], -1), [[0.0, 1.0], [0.0, 0.0]]])
-
-
-def ring_index(rows: int, cols: int) -> np.ndarray:
-    """Row slice of each flat point ``(n,)``: 0..rows-1 for rings, -1 north pole, rows south pole."""
-    return np.concatenate([np.repeat(np.arange(rows), cols), [-1, rows]])
-
-
 def flat_index(rows: int, cols: int, index) -> int:
     """Flat point index from ``[row, col]``, ``"north"`` or ``"south"`` (validated)."""
     if isinstance(index, str):

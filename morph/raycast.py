@@ -63,7 +63,7 @@ class MitsubaRayCaster:
         self.build_ms = (time.perf_counter() - t0) * 1e3
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, maxt: np.ndarray | None = None) -> RayHits:
-        mi, dr = self._mi, self._dr
+        mi = self._mi
         d, _ = _normalise(np.asarray(directions, dtype=np.float64))
         o = (np.asarray(origins, dtype=np.float64) - self.origin).astype(np.float32)
         d = d.astype(np.float32)

@@ -51,7 +51,6 @@ def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
     """Degenerate / flipped counts and minimum-angle statistics of a triangle mesh."""
     t = points[faces]
     cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    area = 0.5 * np.linalg.norm(cross, axis=1)
     ang = triangle_angles(points, faces).min(axis=1)
     degenerate = degenerate_faces(points, faces, diagonal)
     out = {"faces": int(len(faces)), "degenerate": int(degenerate.sum()),
