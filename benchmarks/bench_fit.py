@@ -1,6 +1,6 @@
 """Fit benchmark (issue: ellipsoid lattice fit). Prints, for LeePerrySmith at 64x128 and 256x512:
 BVH build, ray cast, attribute and total milliseconds of the paper's stage (warm, in one process,
-median of 5), rays per second, the refinement's time, and the whole `morph fit` command's wall time
+median of 15), rays per second, the refinement's time, and the whole `morph fit` command's wall time
 from a cold process.
 
     MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_fit.py
@@ -26,12 +26,12 @@ def main() -> None:
 
     mesh = load_mesh(ASSETS / "threejs_leeperrysmith/LeePerrySmith.glb", texture=ASSETS / "threejs_leeperrysmith/Map-COL.jpg")
     print(f"LeePerrySmith: {len(mesh.faces)} triangles; {os.cpu_count()} CPUs")
-    print(f"{'lattice':>9} {'build':>8} {'rays':>8} {'attrib':>8} {'total':>8} {'rays/s':>10} {'refine':>8}   (ms, warm, median of 5)")
+    print(f"{'lattice':>9} {'build':>8} {'rays':>8} {'attrib':>8} {'total':>8} {'rays/s':>10} {'refine':>8}   (ms, warm, median of 15)")
     for rows, cols in ((64, 128), (256, 512)):
         s = FitSettings(rows=rows, cols=cols, refine=False)
         fit(mesh, s)  # warm-up: kernel compilation
         runs = []
-        for _ in range(5):
+        for _ in range(15):
             t0 = time.perf_counter()
             caster = make_caster(mesh)
             res = fit(mesh, s, caster=caster)

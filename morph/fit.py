@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -87,15 +88,21 @@ def default_references(points: np.ndarray, rows: int, cols: int, center: np.ndar
     return np.concatenate([ref, [center, center]])
 
 
-def cast_search_lines(caster, points: np.ndarray, refs: np.ndarray):
+def cast_search_lines(caster, points: np.ndarray, refs: np.ndarray, both_ways: bool = True):
     """Nearest intersection of each search line (point -> reference) with the source.
 
-    Returns ``(t, face, bary)``, ``face = -1`` where neither direction hits. One batch of 2n rays:
-    toward the reference (up to it) and away from it."""
+    Returns ``(t, face, bary)``, ``face = -1`` where neither direction hits. One batch: a ray toward
+    the reference (up to it) and, if ``both_ways``, one away from it. When the lattice point lies on an
+    ellipsoid that contains the whole source and the reference point is inside that ellipsoid, the ray
+    away from the reference leaves the (convex) ellipsoid at once and cannot hit, so the caller may skip
+    it."""
     d = refs - points
     length = np.linalg.norm(d, axis=1)
     d = d / np.maximum(length, 1e-300)[:, None]
     n = len(points)
+    if not both_ways:
+        hits = caster.intersect(points, d, length)
+        return np.where(hits.face >= 0, hits.t, np.nan), hits.face, hits.bary
     hits = caster.intersect(np.concatenate([points, points]), np.concatenate([d, -d]),
                             np.concatenate([length, np.full(n, np.inf)]))
     t = hits.t.reshape(2, n)
@@ -111,12 +118,16 @@ def _arc_labels(cols: int, k: int, offset: float) -> np.ndarray:
     return (((np.arange(cols) + shift) % cols) * k) // cols
 
 
-def _division_candidates(points, r, cols, max_arcs, inside, equal_arcs: bool):
+def _division_candidates(points, r, cols, max_arcs, inside, equal_arcs: bool, center):
     """Candidate divisions of row slice ``r``: ``[(arcs, per-column reference (cols, 3)), ...]`` in order
     of preference (see :func:`auto_arc_division`)."""
     ring = points[r * cols:(r + 1) * cols]
     out = []
     if not equal_arcs:
+        if not len(inside):
+            # the slice's plane misses the model (a cap above or below it): aim at the ellipsoid's centre,
+            # like the poles, instead of along the plane
+            out.append((1, np.broadcast_to(center, (cols, 3))))
         for q in inside:
             out.append((1, np.broadcast_to(q, (cols, 3))))
         if len(inside) > 1:
@@ -135,26 +146,27 @@ def _division_candidates(points, r, cols, max_arcs, inside, equal_arcs: bool):
     return out
 
 
-def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, manual_rows, ellipsoid):
+def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, manual_rows, ellipsoid,
+                      both_ways=True):
     """Paper Fig. 5, automatic. For each slice with points that got no destination, candidate
     divisions are cast in batches, in this order of preference:
 
     1. one reference point per slice at an inside point of each loop of the source's cross-section
        (:mod:`morph.slices`), and each point toward the nearest such inside point (arcs = runs of equal
-       reference); one batch for all slices;
+       reference); for a slice whose plane misses the model (a cap above or below it) the ellipsoid's
+       centre, as for the poles; one batch for all slices;
     2. only for slices that (1) did not complete: ``k = 2 .. max_arcs`` equal arcs (two phase offsets),
        each arc's reference the mean of its lattice points (the paper's rule on an arc) or the inside
        point nearest to that mean; one more batch.
 
-    The first division (in that order) within 2% of the most missing points given a destination is kept
-    (a grazing ray more or less must not switch a whole slice to another division); points that had a
-    destination keep it. Returns ``(refs, face, t, bary, rescued_mask, arcs_per_row, rays)``."""
+    The first division (in that order) that gives every missing point a destination is kept, else the
+    first within 2% of the most (a grazing ray more or less must not switch a whole slice to another
+    division); points that had a destination keep it. Returns ``(refs, face, t, bary, rescued_mask, arcs_per_row, rays)``."""
     ring_face = face[: rows * cols].reshape(rows, cols)
     missing_rows = [r for r in range(rows) if (ring_face[r] < 0).any() and r not in manual_rows]
-    inside = {}
-    for r in missing_rows:
-        height = float(((points[r * cols] - ellipsoid.center) @ ellipsoid.world_from_local)[1])
-        inside[r] = np.array(cutter.inside_points(height)).reshape(-1, 3) if cutter is not None else np.zeros((0, 3))
+    heights = [float(((points[r * cols] - ellipsoid.center) @ ellipsoid.world_from_local)[1]) for r in missing_rows]
+    loops = cutter.inside_points_many(heights) if cutter is not None and missing_rows else [[] for _ in missing_rows]
+    inside = {r: np.array(q).reshape(-1, 3) for r, q in zip(missing_rows, loops)}
     out_refs, out_face = refs.copy(), face.copy()
     out_t = np.full(len(face), np.nan)
     out_b = np.zeros((len(face), 3))
@@ -164,12 +176,12 @@ def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, 
     todo = missing_rows
     for equal_arcs in (False, True):
         configs = [(r, k, ref) for r in todo
-                   for k, ref in _division_candidates(points, r, cols, max_arcs, inside[r], equal_arcs)]
+                   for k, ref in _division_candidates(points, r, cols, max_arcs, inside[r], equal_arcs, ellipsoid.center)]
         if not configs:
             continue
         origins = np.concatenate([points[r * cols:(r + 1) * cols] for r, _, _ in configs])
-        t, f, b = cast_search_lines(caster, origins, np.concatenate([ref for _, _, ref in configs]))
-        rays += 2 * len(origins)
+        t, f, b = cast_search_lines(caster, origins, np.concatenate([ref for _, _, ref in configs]), both_ways)
+        rays += (2 if both_ways else 1) * len(origins)
         f = f.reshape(len(configs), cols)
         t = t.reshape(len(configs), cols)
         b = b.reshape(len(configs), cols, 3)
@@ -178,7 +190,10 @@ def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, 
         for ci, (r, _, _) in enumerate(configs):
             top[r] = max(top.get(r, 0), int(gains[ci]))
         chosen: dict = {}
-        for ci, (r, k, _) in enumerate(configs):
+        for ci, (r, k, _) in enumerate(configs):      # the first division that completes the slice ...
+            if r not in chosen and gains[ci] == int((ring_face[r] < 0).sum()):
+                chosen[r] = ci
+        for ci, (r, k, _) in enumerate(configs):      # ... else the first within 2% of the best
             if r not in chosen and top[r] > 0 and gains[ci] >= 0.98 * top[r]:
                 chosen[r] = ci
         for r, ci in chosen.items():
@@ -200,42 +215,48 @@ def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, 
     return out_refs, out_face, out_t, out_b, new, {int(r): int(v[1]) for r, v in arc_rows.items()}, rays
 
 
-def harmonic_fill(values: np.ndarray, known: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Fill unknown rows of ``values`` ``(n, d)`` with the harmonic interpolation of the known ones over
-    the graph ``edges`` (each unknown = mean of its neighbours). Unknowns with no path to a known
-    point keep their values."""
+@lru_cache(maxsize=16)
+def _lattice_graph(rows: int, cols: int):
+    """Adjacency (CSR) and uniform graph Laplacian of a lattice, built once per resolution."""
     from scipy.sparse import coo_matrix, diags
+
+    edges = lattice_edges(rows, cols)
+    n = rows * cols + 2
+    a = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                   shape=(n, n)).tocsr()
+    return a, (diags(np.asarray(a.sum(axis=1)).ravel()) - a).tocsr()
+
+
+def harmonic_fill(values: np.ndarray, known: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Fill unknown rows of ``values`` ``(n, d)`` with the harmonic interpolation of the known ones over
+    the lattice graph (each unknown = mean of its neighbours). Unknowns with no path to a known point
+    keep their values."""
     from scipy.sparse.csgraph import connected_components
     from scipy.sparse.linalg import spsolve
 
-    n = len(values)
     unknown = ~known
     if not unknown.any() or not known.any():
         return values.copy()
-    a = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                   shape=(n, n)).tocsr()
-    lap = diags(np.asarray(a.sum(axis=1)).ravel()) - a
-    # unknowns whose component has no known point cannot be solved for
-    _, comp = connected_components(a, directed=False)
-    solvable = unknown & np.isin(comp, np.unique(comp[known]))
-    u = np.flatnonzero(solvable)
-    k = np.flatnonzero(~unknown)
+    a, lap = _lattice_graph(rows, cols)
+    # unknowns whose component (within the unknowns plus their known border) has no known point stay
+    sub = a[unknown][:, unknown]
+    _, comp = connected_components(sub, directed=False)
+    touches = np.asarray(a[unknown][:, known].sum(axis=1)).ravel() > 0
+    solvable_comp = np.unique(comp[touches])
+    u = np.flatnonzero(unknown)[np.isin(comp, solvable_comp)]
     out = values.copy()
     if len(u):
-        rhs = -(lap[u][:, k] @ values[k])
+        rhs = -(lap[u] @ np.where(known[:, None], values, 0.0))
         sol = spsolve(lap[u][:, u].tocsc(), rhs)
         out[u] = sol.reshape(len(u), -1)
     return out
 
 
-def _graph_distance(edges: np.ndarray, n: int, source: int, limit: int) -> np.ndarray:
+def _graph_distance(rows: int, cols: int, source: int, limit: int) -> np.ndarray:
     """Hop distance ``(n,)`` from ``source`` over the lattice graph (``limit + 1`` beyond ``limit``)."""
-    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    a = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                   shape=(n, n)).tocsr()
-    d = dijkstra(a, unweighted=True, indices=source, limit=limit + 0.5)
+    d = dijkstra(_lattice_graph(rows, cols)[0], unweighted=True, indices=source, limit=limit + 0.5)
     return np.where(np.isfinite(d), d, limit + 1)
 
 
@@ -269,8 +290,11 @@ def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
 
     # stage 1: one batch of search lines (paper 3.2, steps 1-3)
     t_rays = time.perf_counter()
-    t, face, bary = cast_search_lines(caster, points, refs)
-    stats.rays = 2 * n
+    # user reference points may lie outside the ellipsoid, or the ellipsoid may not contain the source:
+    # then the backward rays are needed too
+    both_ways = bool(outside) or not ellipsoid.contains(refs).all()
+    t, face, bary = cast_search_lines(caster, points, refs, both_ways)
+    stats.rays = (2 if both_ways else 1) * n
     status = np.where(face >= 0, STATUS_HIT, STATUS_MISS).astype(np.int8)
     if manual_rows:
         for r in manual_rows:
@@ -280,12 +304,10 @@ def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
 
     # arc division (Fig. 5)
     if s.auto_arcs and (face[: rows * cols] < 0).any():
-        from .mesh_io import weld
         from .slices import SliceCutter
-        cutter = SliceCutter(mesh.vertices, mesh.faces, weld(mesh.vertices, mesh.faces)[1],
-                             ellipsoid.center, ellipsoid.world_from_local)
+        cutter = SliceCutter(mesh, ellipsoid.center, ellipsoid.world_from_local)
         refs, face, t_arc, b_arc, new, stats.arc_rows, extra = auto_arc_division(
-            caster, cutter, points, refs, face, rows, cols, s.max_arcs, manual_rows, ellipsoid)
+            caster, cutter, points, refs, face, rows, cols, s.max_arcs, manual_rows, ellipsoid, both_ways)
         t = np.where(new, t_arc, t)
         bary = np.where(new[:, None], b_arc, bary)
         status[new] = STATUS_ARC
@@ -330,12 +352,11 @@ def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
         status[i] = STATUS_DESTINATION
 
     # no destination: interpolate from neighbouring hits (paper 3.3)
-    edges = lattice_edges(rows, cols)
     known = face >= 0
     if not known.all():
         missing = ~known
         # one solve for positions, colours, normals and UVs together
-        stacked = harmonic_fill(np.hstack([positions, colors, normals, np.nan_to_num(uv)]), known, edges)
+        stacked = harmonic_fill(np.hstack([positions, colors, normals, np.nan_to_num(uv)]), known, rows, cols)
         positions, colors, normals = stacked[:, 0:3], stacked[:, 3:6], stacked[:, 6:9]
         normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         if mesh.uv is not None:
@@ -352,7 +373,7 @@ def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
         if pin.on_surface:
             target = c.point[0]
         delta = target - positions[i]
-        hop = _graph_distance(edges, n, i, pin.radius)
+        hop = _graph_distance(rows, cols, i, pin.radius)
         near = np.flatnonzero(hop <= pin.radius)
         weight = 0.5 * (1 + np.cos(np.pi * hop[near] / (pin.radius + 1)))
         positions[near] += weight[:, None] * delta

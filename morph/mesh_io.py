@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +75,21 @@ class SourceMesh:
     @property
     def has_texture(self) -> bool:
         return self.uv is not None and any(m.texture is not None for m in self.materials)
+
+    @cached_property
+    def welded(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(vertices, faces)`` with coincident vertices merged (see :func:`weld`), computed once."""
+        return weld(self.vertices, self.faces)
+
+    @cached_property
+    def edge_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Unique undirected edges of the welded mesh ``(e, 2)`` and the edge id of each face side
+        ``(m, 3)`` (side k joins corners k and k+1), computed once."""
+        _, wf = self.welded
+        n_w = int(wf.max()) + 1
+        sides = np.sort(np.stack([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]], 1), 2).reshape(-1, 2)
+        keys, inv = np.unique(sides[:, 0] * n_w + sides[:, 1], return_inverse=True)
+        return np.stack([keys // n_w, keys % n_w], axis=1), inv.reshape(-1, 3)
 
     def face_normals(self) -> np.ndarray:
         tri = self.vertices[self.faces]
@@ -283,7 +299,7 @@ def topology(mesh: SourceMesh) -> dict:
     """Welded topology of a mesh: bodies, boundary and non-manifold edges, Euler characteristic, genus.
 
     ``genus`` is ``None`` unless the mesh is one closed manifold body."""
-    v, f = weld(mesh.vertices, mesh.faces)
+    v, f = mesh.welded
     area_ok = mesh.face_areas() > 0
     f = f[area_ok]
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]

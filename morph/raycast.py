@@ -72,10 +72,14 @@ class MitsubaRayCaster:
         if maxt is not None:
             ray.maxt = mi.Float(np.asarray(maxt, dtype=np.float32))
         pi = self.scene.ray_intersect_preliminary(ray)
-        valid = np.array(pi.is_valid(), dtype=bool)
+        hit = pi.is_valid()
+        # evaluate every output in one kernel launch (else each conversion re-traces the rays)
+        self._dr.eval(hit, pi.t, pi.prim_index, pi.prim_uv)
+        valid = np.array(hit, dtype=bool)
         t = np.where(valid, np.array(pi.t, dtype=np.float64), np.inf)
         face = np.where(valid, np.array(pi.prim_index, dtype=np.int64), -1)
-        uv = np.array(pi.prim_uv, dtype=np.float64).T.reshape(-1, 2)
+        with np.errstate(invalid="ignore"):  # prim_uv is undefined (may be NaN) on a miss
+            uv = np.nan_to_num(np.array(pi.prim_uv, dtype=np.float32).T.reshape(-1, 2).astype(np.float64))
         bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
         bary[~valid] = 0.0
         return RayHits(t, face, bary)

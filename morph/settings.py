@@ -66,7 +66,7 @@ class FitSettings:
         "doc": "vertex data at a hit: 'barycentric' interpolation or the paper's 'plain' average",
         "choices": ("barycentric", "plain")})
     auto_arcs: bool = field(default=True, metadata={"doc": "split slices with misses into arcs automatically"})
-    max_arcs: int = field(default=8, metadata={"doc": "most arcs per slice for automatic division", "range": (2, 64)})
+    max_arcs: int = field(default=4, metadata={"doc": "most arcs per slice for automatic division", "range": (2, 64)})
     refine: bool = field(default=True, metadata={
         "doc": "run the refinement stage after the paper's ray shrink (false: the paper's stage alone)"})
     refine_iterations: int = field(default=12, metadata={"doc": "refinement solves (at most 12: the stiffness schedule)", "range": (0, 12)})

@@ -25,35 +25,35 @@ def _components(pairs: np.ndarray, n: int) -> np.ndarray:
 class SliceCutter:
     """Cut a mesh with planes ``dot(x - origin, axis) = h`` and return inside points of the loops."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, welded_faces: np.ndarray,
-                 center: np.ndarray, world_from_local: np.ndarray):
+    def __init__(self, mesh, center: np.ndarray, world_from_local: np.ndarray):
         self.center = center
         self.rot = world_from_local
-        self.local = (vertices - center) @ world_from_local     # (n, 3) in the lattice frame
-        self.faces = welded_faces
-        edges = np.sort(np.stack([welded_faces[:, [0, 1]], welded_faces[:, [1, 2]], welded_faces[:, [2, 0]]], 1), 2)
-        flat = edges.reshape(-1, 2)
-        n_w = int(welded_faces.max()) + 1
-        keys, inv = np.unique(flat[:, 0] * n_w + flat[:, 1], return_inverse=True)
-        self.edge_keys = np.stack([keys // n_w, keys % n_w], axis=1)
-        self.face_edges = inv.reshape(-1, 3)                     # (m, 3) edge id per face side
-        # welded positions: take the first vertex of each welded id
-        pos = np.zeros((n_w, 3))
-        pos[welded_faces.ravel()] = self.local[faces.ravel()]
-        self.pos = pos
+        welded_vertices, _ = mesh.welded
+        self.edge_keys, self.face_edges = mesh.edge_table
+        self.pos = (welded_vertices - center) @ world_from_local   # welded positions in the lattice frame
 
     def inside_points(self, height: float) -> list[np.ndarray]:
         """World-space inside points, one per loop of the cross-section at local height ``height``."""
-        y = self.pos[:, 1] - height
-        y = np.where(np.abs(y) < 1e-12, 1e-12, y)                # nudge vertices off the plane
+        return self.inside_points_many([height])[0]
+
+    def inside_points_many(self, heights) -> list[list[np.ndarray]]:
+        """:meth:`inside_points` for several heights, with the plane tests of all of them in one pass."""
+        heights = np.asarray(heights, dtype=np.float64)
+        y_all = self.pos[None, :, 1] - heights[:, None]                  # (h, n)
+        y_all = np.where(np.abs(y_all) < 1e-12, 1e-12, y_all)           # nudge vertices off the plane
+        above = y_all > 0
         ea, eb = self.edge_keys[:, 0], self.edge_keys[:, 1]
-        crossing = (y[ea] > 0) != (y[eb] > 0)
-        fe = self.face_edges
-        cut = crossing[fe]                                        # (m, 3)
-        faces_cut = np.flatnonzero(cut.sum(axis=1) == 2)
+        crossing = above[:, ea] != above[:, eb]                          # (h, e)
+        n_cut = crossing[:, self.face_edges].sum(axis=2)                 # (h, m)
+        return [self._loops(heights[i], y_all[i], crossing[i], np.flatnonzero(n_cut[i] == 2))
+                for i in range(len(heights))]
+
+    def _loops(self, height, y, crossing, faces_cut) -> list[np.ndarray]:
         if len(faces_cut) == 0:
             return []
-        sides = cut[faces_cut]
+        ea, eb = self.edge_keys[:, 0], self.edge_keys[:, 1]
+        fe = self.face_edges
+        sides = crossing[fe[faces_cut]]
         # the two crossing edges of each cut face form one segment
         first = fe[faces_cut, np.argmax(sides, axis=1)]
         last = fe[faces_cut, 2 - np.argmax(sides[:, ::-1], axis=1)]

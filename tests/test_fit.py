@@ -50,8 +50,11 @@ def test_fig5_automatic_arc_division_gives_every_point_a_destination():
     st = res.lattice.grid("status")
     # the paper's single reference point leaves points of the pillar slices without a destination ...
     assert res.stats.hit_rate_initial < res.stats.hit_rate_after_arcs
-    pillar_rows = [r for r in res.stats.arc_rows]
-    assert pillar_rows, "no slice needed arc division"
+    # slices whose plane cuts the two pillars (y from -1 to 2, above the base)
+    from morph.lattice import ellipsoid_points
+    height = ellipsoid_points(res.lattice.ellipsoid, 24, 48)[: 24 * 48].reshape(24, 48, 3)[:, 0, 1]
+    pillar_rows = [r for r in res.stats.arc_rows if -0.95 < height[r] < 1.95]
+    assert pillar_rows, "no pillar slice needed arc division"
     for r in pillar_rows:
         # ... and after arc division every lattice point of those slices has one (from a ray, not interpolated)
         assert np.isin(st[r], [STATUS_HIT, STATUS_ARC]).all(), f"row {r}: {st[r]}"
