@@ -120,6 +120,9 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
         np.add.at(acc, owner, pts[has] * w[:, None])
         mass = np.bincount(owner, weights=w, minlength=n)
         centroid = acc / np.maximum(mass, 1e-300)[:, None]
+        # only the normal part of the pull: it reaches into gaps; a tangential pull would push the crowded
+        # points next to the poles across each other, so the tangential spacing is left to the membrane
+        centroid = v + ln * np.einsum("ij,ij->i", centroid - v, ln)[:, None]
         c = LLOYD_WEIGHT * mass / expected
         target = (proj + c[:, None] * centroid) / (1 + c)[:, None]
         wd = 1 + c
