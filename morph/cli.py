@@ -42,8 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--report", metavar="REPORT", help="write the fit report (JSON)")
     f.add_argument("--heatmap", metavar="PNG", help="with --report: picture of the lattice coloured by distance")
     f.add_argument("-q", "--quiet", action="store_true", help="no summary on the terminal")
+    a = sub.add_parser("animate", help="fit the keyframes of a scene and write per-frame meshes and a glTF")
+    a.add_argument("scene", metavar="SCENE", help="scene TOML (format: morph/scene_file.py)")
+    a.add_argument("--frames", metavar="SPEC", help="frames to write: N, A-B or a comma list (default: all)")
+    a.add_argument("-o", "--output", metavar="DIR", default="out/animate", help="output folder")
     d = sub.add_parser("demo", help="fit, morph and render a scene file end to end (the README's main job)")
     d.add_argument("scene", metavar="SCENE", nargs="?", default="scenes/paper_demo.toml", help="scene TOML")
+    d.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
     d.add_argument("-o", "--output", metavar="DIR", default="out/demo", help="output folder (default out/demo)")
     return p
 
@@ -73,10 +78,19 @@ def main(argv=None) -> int:
             return 0
         if args.command == "demo":
             from render.sequence import run_demo
-            res = run_demo(args.scene, args.output)
+            res = run_demo(args.scene, args.output, args.frames)
             print(f"rendered {res['frames']} frames in {res['seconds']:.0f} s ({res['mean_frame_s']:.2f} s per frame)")
             print(f"  frames (OpenEXR, linear): {res['frames_dir']}/morph.####.exr")
             print(f"  contact sheet: {res['contact_sheet']}")
+            print(f"  animated glTF (morph targets): {res['gltf']}")
+            return 0
+        if args.command == "animate":
+            from .animate import animate
+            from .scene_file import load_scene, parse_frames
+            scene = load_scene(args.scene)
+            res = animate(scene, parse_frames(args.frames, scene.timeline), args.output)
+            print(f"wrote {res['frames']} frames: {res['frames_dir']}/morph.####.ply")
+            print(f"  animated glTF (morph targets): {res['gltf']}")
             return 0
         return 2
     except MorphError as exc:

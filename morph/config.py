@@ -65,6 +65,10 @@ def _convert(value, tp, where: str, meta: dict):
                      for i, v in enumerate(value))
     if tp is typing.Any:
         return value
+    if tp is dict:
+        if not isinstance(value, dict):
+            raise MorphInputError(f"{where}: expected a table, got {value!r}")
+        return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise MorphInputError(f"{where}: expected a number, got {value!r}")

@@ -26,10 +26,13 @@ def test_readme_examples_run(tmp_path, assets):
     for line in lines:
         args = shlex.split(os.path.expandvars(line.replace("$MORPH_ASSETS", str(assets))))
         assert args[0] == "morph"
+        args = [str(REPO / a) if a.startswith("scenes/") else a for a in args]
         r = subprocess.run([sys.executable, "-m", "morph.cli", *args[1:]], cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, (line, r.stderr)
-    for name in ("duck.lattice.npz", "duck_fit.glb", "duck_report.json", "spot_fit.ply", "vase_paper.json"):
+    assert len(list((tmp_path / "paper_meshes" / "frames").glob("morph.*.ply"))) == 4
+    for name in ("duck.lattice.npz", "duck_fit.glb", "duck_report.json", "spot_fit.ply", "vase_paper.json",
+                 "paper_meshes/morph.glb"):
         assert (tmp_path / name).stat().st_size > 0
 
 
@@ -52,7 +55,7 @@ def test_demo_scene_renders_end_to_end(tmp_path, assets):
                         "-o", str(out)], capture_output=True, text=True, timeout=900,
                        env=dict(os.environ, MORPH_ASSETS=str(assets)))
     assert r.returncode == 0, r.stderr
-    assert "contact sheet:" in r.stdout and "[render] frame 25/25" in r.stderr
+    assert "contact sheet:" in r.stdout and "[render] frame 25 (25/25, 100%)" in r.stderr
     frames = sorted((out / "frames").glob("morph.*.exr"))
     assert len(frames) == 25
     with OpenEXR.File(str(frames[12])) as f:
@@ -64,16 +67,16 @@ def test_demo_scene_renders_end_to_end(tmp_path, assets):
     # the first and last frames differ (duck vs head) and the sheet exists
     with OpenEXR.File(str(frames[0])) as a, OpenEXR.File(str(frames[-1])) as b:
         assert np.abs(a.channels()["RGBA"].pixels.astype(np.float32) - b.channels()["RGBA"].pixels.astype(np.float32)).mean() > 0.01
-    assert (out / "contact_sheet.png").stat().st_size > 0
+    assert (out / "contact_sheet.png").stat().st_size > 0 and (out / "morph.glb").stat().st_size > 0
     assert len(list((out / "keyframes").glob("*.json"))) == 3
 
 
 def test_bad_scene_file_names_the_key(tmp_path, assets):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[sequence]\nfps = 3\n[[keyframe]]\nmesh = "a.obj"\n[[keyframe]]\nmesh = "b.obj"\n')
+    bad.write_text('[timeline]\nfps = 3\n[[keyframe]]\nmesh = "a.obj"\n[[keyframe]]\nmesh = "b.obj"\n')
     r = subprocess.run([sys.executable, "-m", "morph.cli", "demo", str(bad), "-o", str(tmp_path / "o")],
                        capture_output=True, text=True, env=dict(os.environ, MORPH_ASSETS=str(assets)))
-    assert r.returncode == 2 and "sequence.fps: unknown key" in r.stderr
+    assert r.returncode == 2 and "timeline.fps: unknown key" in r.stderr
     one = tmp_path / "one.toml"
     one.write_text('[[keyframe]]\nmesh = "a.obj"\n')
     r = subprocess.run([sys.executable, "-m", "morph.cli", "demo", str(one), "-o", str(tmp_path / "o")],

@@ -1,0 +1,110 @@
+"""``morph animate``: fit every keyframe of a scene, interpolate per frame, write meshes.
+
+Outputs in the output folder:
+
+* ``frames/morph.####.ply``: each requested frame's lattice (positions, normals, 8-bit sRGB colours,
+  UVs; see :mod:`morph.export`), written atomically;
+* ``morph.glb``: one glTF 2.0 file other tools open: the first keyframe's lattice as the base mesh, one
+  morph target per further keyframe (the lattices share topology, which is what morph targets need),
+  and an animation of the morph weights that plays the whole timeline at ``fps``. Colours are those of
+  the first keyframe (glTF morph targets cannot carry colours portably);
+* ``keyframes/NN_name.json``: the fit report of each keyframe.
+
+Shapes are interpolated in each keyframe's normalised frame (:mod:`morph.interpolate`), so models of
+very different sizes morph into each other at one scale.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write, check_writable
+from .export import export_mesh
+from .gltf import GlbBuilder
+from .interpolate import Keyframe, blend, keyframe
+from .scene_file import Scene
+
+
+@dataclass(frozen=True, eq=False)
+class FittedScene:
+    scene: Scene
+    keys: tuple            # Keyframe per model
+    faces: np.ndarray
+    reports: tuple
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def fit_scene(scene: Scene, report_dir: Path | None = None) -> FittedScene:
+    from .fit import fit
+    from .lattice import rotation_from_euler_deg
+    from .mesh_io import SourceMesh, load_mesh
+    from .report import fit_report
+
+    meshes = []
+    for path, tex, yaw in zip(scene.meshes, scene.textures, scene.yaws):   # validate all inputs first
+        mesh = load_mesh(path, texture=tex)
+        if yaw:
+            r = rotation_from_euler_deg([0.0, yaw, 0.0])
+            mesh = SourceMesh(**{**mesh.__dict__, "vertices": mesh.vertices @ r.T, "normals": mesh.normals @ r.T})
+        meshes.append(mesh)
+    keys, reports = [], []
+    for i, (path, mesh, settings) in enumerate(zip(scene.meshes, meshes, scene.fits)):
+        res = fit(mesh, settings)
+        rep = fit_report(mesh, res.lattice, res.stats)
+        reports.append(rep)
+        if report_dir is not None:
+            atomic_write(report_dir / f"{i:02d}_{path.stem}.json", lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=2)))
+        _progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the "
+                  f"diagonal, {rep['timings_ms']['total'] / 1e3:.1f} s")
+        keys.append(keyframe(res.lattice))
+    return FittedScene(scene, tuple(keys), res.lattice.faces, tuple(reports))
+
+
+def frame_state(fs: FittedScene, frame: int):
+    """Positions, colours, normals of ``frame`` (normalised frame), and its :class:`FrameTime`."""
+    ft = fs.scene.timeline.at(frame)
+    a, b = fs.keys[ft.segment], fs.keys[min(ft.segment + 1, len(fs.keys) - 1)]
+    pos, col, nor = blend(a, b, ft.u, place=False)
+    return pos, col, nor, ft
+
+
+def write_gltf(path: Path, fs: FittedScene, fps: float = 24.0) -> Path:
+    """Base mesh + one morph target per further keyframe + the weights animation over the timeline."""
+    base: Keyframe = fs.keys[0]
+    targets = [{"POSITION": k.local - base.local, "NORMAL": k.normals - base.normals} for k in fs.keys[1:]]
+    tl = fs.scene.timeline
+    frames = np.arange(1, tl.frame_count + 1)
+    weights = np.zeros((len(frames), len(targets)))
+    for i, f in enumerate(frames):
+        ft = tl.at(int(f))
+        # position = (1-u) K_s + u K_{s+1} = base + (1-u)(K_s - base) + u (K_{s+1} - base)
+        if ft.segment >= 1:
+            weights[i, ft.segment - 1] = 1.0 - ft.u
+        if ft.segment + 1 < len(fs.keys):
+            weights[i, ft.segment] = ft.u
+    b = GlbBuilder()
+    node = b.add_mesh("morph", base.local, fs.faces, base.normals, base.colors, None, targets=targets,
+                      weights=weights[0], extras={"targetNames": [f"keyframe_{i}" for i in range(1, len(fs.keys))]})
+    b.add_weights_animation(node, (frames - 1) / fps, weights)
+    return atomic_write(path, b.write)
+
+
+def animate(scene: Scene, frames: list[int], out_dir: str | Path) -> dict:
+    out = Path(out_dir)
+    check_writable(out / "frames" / "x.ply", "frames")
+    check_writable(out / "keyframes" / "x.json", "reports")
+    fs = fit_scene(scene, out / "keyframes")
+    for n, f in enumerate(frames, 1):
+        pos, col, nor, _ = frame_state(fs, f)
+        export_mesh(out / "frames" / f"morph.{f:04d}.ply", pos, fs.faces, nor, col)
+        _progress(f"[animate] frame {f} ({100 * n // len(frames)}%)")
+    glb = write_gltf(out / "morph.glb", fs)
+    return {"frames": len(frames), "frames_dir": str(out / "frames"), "gltf": str(glb), "fitted": fs}

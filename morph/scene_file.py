@@ -1,0 +1,140 @@
+"""The scene file (TOML): one whole morph sequence. Later stages add tables (render, farm).
+
+::
+
+    [fit]                      # FitSettings for every keyframe (morph/settings.py); rows and cols
+    rows = 64                  # are the lattice resolution all keyframes share
+    cols = 128
+
+    [timeline]
+    frames_per_segment = 12    # frames from one keyframe to the next
+    hold = 1                   # frames each keyframe is shown
+    easing = "smoothstep"      # linear | smoothstep | ease_in | ease_out | ease_in_out | cubic_bezier
+    bezier = [0.25, 0.1, 0.25, 1.0]
+
+    [render]
+    width = 256
+    height = 192
+    spp = 16
+
+    [[keyframe]]               # two or more, in order
+    mesh = "$MORPH_ASSETS/khronos_duck/Duck.glb"    # environment variables are expanded
+    texture = "..."            # optional: bind a base-colour texture the file does not reference
+    yaw = -90.0                # degrees about +Y applied before fitting (face the models the same way)
+    [keyframe.fit]             # optional per-keyframe overrides of [fit] (same rows and cols)
+
+Relative paths are relative to the scene file's folder. Every key is validated: an unknown key, a wrong
+type or an out-of-range value is one line naming the file, the key and the problem.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import config
+from .errors import MorphInputError
+from .settings import FitSettings
+from .timeline import EASINGS, Timeline
+
+
+@dataclass(frozen=True)
+class KeyframeSpec:
+    mesh: str = field(metadata={"doc": "mesh file; $VARIABLES are expanded, relative to the scene file"})
+    texture: str | None = field(default=None, metadata={"doc": "base-colour texture to bind"})
+    yaw: float = field(default=0.0, metadata={"doc": "rotation about +Y in degrees before fitting", "range": (-360.0, 360.0)})
+    fit: dict = field(default_factory=dict, metadata={"doc": "overrides of [fit] for this keyframe"})
+
+
+@dataclass(frozen=True)
+class TimelineSpec:
+    frames_per_segment: int = field(default=12, metadata={"doc": "frames from one keyframe to the next", "range": (1, 100000)})
+    hold: int = field(default=1, metadata={"doc": "frames each keyframe is shown", "range": (1, 100000)})
+    easing: str = field(default="smoothstep", metadata={"doc": "easing curve", "choices": EASINGS})
+    bezier: tuple[float, float, float, float] = field(default=(0.25, 0.1, 0.25, 1.0), metadata={
+        "doc": "cubic_bezier control points x1, y1, x2, y2 (x in 0..1)"})
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    width: int = field(default=256, metadata={"doc": "image width", "range": (1, 16384)})
+    height: int = field(default=192, metadata={"doc": "image height", "range": (1, 16384)})
+    spp: int = field(default=16, metadata={"doc": "samples per pixel", "range": (1, 1 << 16)})
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    fit: dict = field(default_factory=dict, metadata={"doc": "[fit] table shared by all keyframes"})
+    timeline: TimelineSpec = field(default_factory=TimelineSpec, metadata={"doc": "timing"})
+    render: RenderSpec = field(default_factory=RenderSpec, metadata={"doc": "image settings"})
+    keyframe: list[KeyframeSpec] = field(default_factory=tuple, metadata={"doc": "two or more models"})
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene: resolved keyframe paths and their fit settings, the timeline, render settings."""
+
+    path: Path
+    meshes: tuple
+    textures: tuple
+    yaws: tuple
+    fits: tuple
+    timeline: Timeline
+    render: RenderSpec
+
+
+def _resolve(value: str, base: Path, where: str) -> Path:
+    for name in re.findall(r"\$\{?([A-Za-z_][A-Za-z0-9_]*)\}?", value):
+        if name not in os.environ:
+            raise MorphInputError(f"{where}: uses ${name}, which is not set")
+    p = Path(os.path.expandvars(value))
+    return p if p.is_absolute() else base / p
+
+
+def load_scene(path: str | Path) -> Scene:
+    path = Path(path)
+    spec = config.parse(config.load_toml(path), SceneSpec, str(path))
+    where = f"{path}"
+    if len(spec.keyframe) < 2:
+        raise MorphInputError(f"{where}: keyframe: a morph needs two or more keyframes, got {len(spec.keyframe)}")
+    tl = spec.timeline
+    if tl.easing == "cubic_bezier" and not (0 <= tl.bezier[0] <= 1 and 0 <= tl.bezier[2] <= 1):
+        raise MorphInputError(f"{where}: timeline.bezier: x1 and x2 must be in 0..1, got {list(tl.bezier)}")
+    shared = config.parse(spec.fit, FitSettings, f"{where}: fit")
+    fits, meshes, textures, yaws = [], [], [], []
+    for i, k in enumerate(spec.keyframe):
+        kw = f"{where}: keyframe[{i}]"
+        merged = {**spec.fit, **k.fit}
+        fit = config.parse(merged, FitSettings, f"{kw}.fit")
+        if (fit.rows, fit.cols) != (shared.rows, shared.cols):
+            raise MorphInputError(f"{kw}.fit: a {fit.rows}x{fit.cols} lattice cannot be paired with the "
+                                  f"{shared.rows}x{shared.cols} lattices of the other keyframes")
+        fits.append(fit)
+        meshes.append(_resolve(k.mesh, path.parent, f"{kw}.mesh"))
+        textures.append(None if k.texture is None else _resolve(k.texture, path.parent, f"{kw}.texture"))
+        yaws.append(k.yaw)
+    timeline = Timeline(len(spec.keyframe), tl.frames_per_segment, tl.hold, tl.easing, tuple(tl.bezier))
+    return Scene(path, tuple(meshes), tuple(textures), tuple(yaws), tuple(fits), timeline, spec.render)
+
+
+def parse_frames(spec: str | None, timeline: Timeline) -> list[int]:
+    """``--frames``: ``N`` or ``A-B`` (inclusive) or a comma list of those, inside the timeline."""
+    if spec is None:
+        return list(range(1, timeline.frame_count + 1))
+    frames: list[int] = []
+    for part in spec.split(","):
+        m = re.fullmatch(r"\s*(-?\d+)\s*(?:-\s*(-?\d+)\s*)?", part)
+        if not m:
+            raise MorphInputError(f"--frames {spec}: {part!r} is not a frame or an A-B range")
+        a = int(m.group(1))
+        b = int(m.group(2)) if m.group(2) is not None else a
+        if a > b:
+            raise MorphInputError(f"--frames {spec}: range {a}-{b} runs backwards")
+        for f in (a, b):
+            if not 1 <= f <= timeline.frame_count:
+                raise MorphInputError(f"--frames {spec}: frame {f} is outside the timeline (1-{timeline.frame_count})")
+        frames.extend(range(a, b + 1))
+    return sorted(set(frames))
+
