@@ -20,14 +20,18 @@ two-sided data term, on the stage-1 lattice as the template:
   free), which is what lets the lattice move far without tearing;
 * each step is one sparse linear solve ``(W + alpha L^T L) v = W t`` (conjugate gradients from the
   current positions); at the end every point goes to its exact closest source point (kept off it where
-  that would make a degenerate triangle), and takes that point's attributes with the fit's rules.
+  that would make a degenerate triangle), and takes that point's attributes with the fit's rules;
+* **untangling**: while the lattice is still stiff (``alpha >= 1``), after each solve the corners of
+  folded faces (normal opposite to the source's) and their neighbours are relaxed toward their
+  neighbours' mean, so the sheets stage 1 folded over (cap rows, grazing hits) open up before the
+  low-stiffness solves bring back the detail.
 
 Topology never changes; the start is the stage-1 lattice, so the layout is the paper's (the same
 lattice index on corresponding regions of different models); every step is invariant under rotating and
 scaling the source together with the lattice frame.
 
-Known limits (measured in ``benchmarks/``): folds inherited from stage 1 are not all untangled, so the
-flipped-face count is not yet zero on shapes with limbs; see the closing notes of the refinement issue.
+Known limits (measured by ``benchmarks/bench_refine.py``): not every fold is untangled, so the flipped
+face count is not yet zero, least of all on shapes with limbs, and the inside of a vase is not reached.
 """
 
 from __future__ import annotations
@@ -45,6 +49,8 @@ SCHEDULE = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)
 SOLVES_PER_STEP = 2
 LLOYD_WEIGHT = 0.5      # weight of the cell-centroid pull relative to the projection, per expected sample
 CANDIDATES = 8          # nearest neighbours searched for a compatible normal
+UNTANGLE_PASSES = 2     # fold-relaxation passes after each solve ...
+UNTANGLE_UNTIL = 1.0    # ... while the stiffness is at least this (later solves recover the detail)
 
 
 def _face_curvature(mesh) -> np.ndarray:
@@ -68,6 +74,33 @@ def _neighbour_mean(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
     np.add.at(acc, edges[:, 1], points[edges[:, 0]])
     deg = np.bincount(edges.ravel(), minlength=len(points))[:, None]
     return acc / np.maximum(deg, 1)
+
+
+def _flipped(v, faces, sn, tree_s):
+    """Faces whose normal opposes the source normal at the nearest sample of their centroid."""
+    t = v[faces]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    _, j = tree_s.query(t.mean(axis=1))
+    # clearly folded only (cosine below -0.2): a near-zero test would make the result chaotic
+    length = np.maximum(np.linalg.norm(n, axis=1), 1e-300)
+    return np.einsum("ij,ij->i", n, sn[j]) / length < -0.2
+
+
+def _untangle(v, faces, edges, sn, tree_s, passes: int):
+    """Relax the corners of folded faces (and their neighbours) toward their neighbours' mean."""
+    for _ in range(passes):
+        flip = _flipped(v, faces, sn, tree_s)
+        if not flip.any():
+            break
+        mask = np.zeros(len(v), dtype=bool)
+        mask[faces[flip]] = True
+        grow = mask.copy()
+        grow[edges[mask[edges[:, 0]], 1]] = True
+        grow[edges[mask[edges[:, 1]], 0]] = True
+        idx = np.flatnonzero(grow)
+        for _ in range(3):
+            v[idx] = _neighbour_mean(v, edges)[idx]
+    return v
 
 
 def _membrane(edges: np.ndarray, n: int):
@@ -98,7 +131,8 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     curv = _face_curvature(mesh)[sf]
     weight = np.minimum(1.0 + 4.0 * curv / max(float(np.percentile(curv, 90)), 1e-9), 5.0)
     tree_s = cKDTree(pts)
-    reg = _membrane(lattice_edges(lattice.rows, lattice.cols), n)
+    edges = lattice_edges(lattice.rows, lattice.cols)
+    reg = _membrane(edges, n)
     expected = ns / n
     schedule = SCHEDULE if settings.refine_iterations else ()
     steps = [a for a in schedule for _ in range(SOLVES_PER_STEP)][: settings.refine_iterations]
@@ -130,6 +164,8 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
         rhs = wd[:, None] * target
         v = np.stack([cg(a_mat, rhs[:, d], x0=v[:, d], rtol=1e-5, maxiter=50)[0] for d in range(3)], axis=1)
         empty.append(float((mass == 0).mean()))
+        if alpha >= UNTANGLE_UNTIL:   # while the lattice is still stiff: unfold what stage 1 folded
+            v = _untangle(v, faces, edges, sn, tree_s, passes=UNTANGLE_PASSES)
     closest = closest or ClosestPointIndex(mesh.vertices, mesh.faces)
     c = closest.query(v)
     out_pos = c.point.copy()
@@ -139,7 +175,6 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     if bad.any():
         idx = np.unique(faces[bad])
         out_pos[idx] = v[idx]
-    edges = lattice_edges(lattice.rows, lattice.cols)
     for _ in range(20):  # still collapsed: relax those corners toward their neighbours' mean
         bad = degenerate_faces(out_pos, faces, mesh.diagonal)
         if not bad.any():
