@@ -36,6 +36,7 @@ class FittedScene:
     keys: tuple            # Keyframe per model
     faces: np.ndarray
     reports: tuple
+    meshes: tuple = ()     # the source models as fitted (after yaw), for swapping in the originals
 
 
 def _progress(msg: str) -> None:
@@ -65,7 +66,7 @@ def fit_scene(scene: Scene, report_dir: Path | None = None) -> FittedScene:
         _progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the "
                   f"diagonal, {rep['timings_ms']['total'] / 1e3:.1f} s")
         keys.append(keyframe(res.lattice))
-    return FittedScene(scene, tuple(keys), res.lattice.faces, tuple(reports))
+    return FittedScene(scene, tuple(keys), res.lattice.faces, tuple(reports), tuple(meshes))
 
 
 def frame_state(fs: FittedScene, frame: int):

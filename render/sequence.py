@@ -45,6 +45,24 @@ def contact_sheet(images: list[np.ndarray], columns: int = 6) -> np.ndarray:
     return sheet
 
 
+def original_in_render_frame(mesh, key):
+    """A keyframe's source model placed in the keyframe's normalised frame, with its appearance."""
+    from .mitsuba_scene import OriginalMesh
+
+    v = (mesh.vertices - key.translation) / key.scale
+    textured = [m.texture for m in mesh.materials if m.texture is not None]
+    if mesh.uv is not None and textured:
+        return OriginalMesh(v, mesh.faces, mesh.normals, uv=mesh.uv, texture=textured[0].image)
+    if mesh.vertex_colors is not None:
+        return OriginalMesh(v, mesh.faces, mesh.normals, colors=mesh.vertex_colors)
+    # face or material colours: give every face its own three corners
+    colors = mesh.face_colors if mesh.face_colors is not None else \
+        np.array([m.color for m in mesh.materials])[mesh.face_material]
+    corners = mesh.faces.reshape(-1)
+    return OriginalMesh(v[corners], np.arange(len(corners)).reshape(-1, 3), mesh.normals[corners],
+                        colors=np.repeat(colors, 3, axis=0))
+
+
 def run_demo(scene_path: str | Path, out_dir: str | Path, frames_spec: str | None = None) -> dict:
     """Fit, interpolate and render the scene; returns a summary with the output paths."""
     from PIL import Image
@@ -67,15 +85,18 @@ def run_demo(scene_path: str | Path, out_dir: str | Path, frames_spec: str | Non
     ground = min(float(k.local[:, 1].min()) for k in fs.keys)
     r = scene.render
     camera = look_at_camera((0.0, 0.25, 1.5), (0.0, -0.02, 0.0), fov=38, width=r.width, height=r.height, spp=r.spp)
-    renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground)
+    originals = [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)]
+    renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals)
     previews, frame_times = [], []
     for n, f in enumerate(frames, 1):
         pos, col, nor, ft = frame_state(fs, f)
         tf = time.perf_counter()
-        rgba = renderer.render(pos, nor, col, seed=f)
+        # keyframes and holds show the original model (paper section 2)
+        rgba = renderer.render(pos, nor, col, seed=f, original=ft.keyframe)
         frame_times.append(time.perf_counter() - tf)
         write_exr(out / "frames" / f"morph.{f:04d}.exr", rgba,
-                  {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path)})
+                  {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path),
+                   "morph:shows": "original" if ft.keyframe is not None else "lattice"})
         srgb = linear_to_srgb8(rgba[..., :3])
         atomic_write(out / "frames" / f"morph.{f:04d}.png", lambda tmp: Image.fromarray(srgb).save(tmp, format="PNG"))
         previews.append(srgb)
