@@ -3,11 +3,14 @@
 This is the README's main job (``morph demo scenes/paper_demo.toml``); the scene format is documented
 in :mod:`morph.scene_file`. Outputs in the output folder: ``frames/morph.####.exr`` (linear Rec.709
 RGBA, half float, ZIP, with ``chromaticities``), ``frames/morph.####.png`` (sRGB previews),
-``contact_sheet.png``, ``morph.glb`` (morph targets + animation) and ``keyframes/*.json`` fit reports.
+``contact_sheet.png``, ``morph.glb`` (morph targets + animation), ``keyframes/*.json`` fit reports and
+``swap_jumps.json``: at each keyframe, how much the rendered original differs from the rendered
+approximation it replaces (the jump of the swap, paper section 2) and the largest geometric distance.
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -88,11 +91,19 @@ def run_demo(scene_path: str | Path, out_dir: str | Path, frames_spec: str | Non
     originals = [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)]
     renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals)
     previews, frame_times = [], []
+    jumps: dict = {}
     for n, f in enumerate(frames, 1):
         pos, col, nor, ft = frame_state(fs, f)
         tf = time.perf_counter()
         # keyframes and holds show the original model (paper section 2)
         rgba = renderer.render(pos, nor, col, seed=f, original=ft.keyframe)
+        if ft.keyframe is not None and ft.keyframe not in jumps:
+            # the jump the swap causes: the same frame with the approximation instead, same seed
+            approx = renderer.render(pos, nor, col, seed=f)
+            diff = np.abs(approx[..., :3] - rgba[..., :3]).max(axis=2)
+            jumps[ft.keyframe] = {"frame": f, "mean_abs_rgb": float(diff.mean()),
+                                  "pixels_over_0.05": float((diff > 0.05).mean()),
+                                  "hausdorff_pct": fs.reports[ft.keyframe]["distance"]["hausdorff_pct"]}
         frame_times.append(time.perf_counter() - tf)
         write_exr(out / "frames" / f"morph.{f:04d}.exr", rgba,
                   {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path),
@@ -101,6 +112,12 @@ def run_demo(scene_path: str | Path, out_dir: str | Path, frames_spec: str | Non
         atomic_write(out / "frames" / f"morph.{f:04d}.png", lambda tmp: Image.fromarray(srgb).save(tmp, format="PNG"))
         previews.append(srgb)
         _progress(f"[render] frame {f} ({n}/{len(frames)}, {100 * n // len(frames)}%) {frame_times[-1]:.2f} s")
+    atomic_write(out / "swap_jumps.json", lambda tmp: Path(tmp).write_text(json.dumps(
+        {str(k): v for k, v in sorted(jumps.items())}, indent=2)))
+    for k, j in sorted(jumps.items()):
+        _progress(f"[swap] keyframe {k} (frame {j['frame']}): original vs approximation differ by "
+                  f"{j['mean_abs_rgb']:.4f} mean |RGB|, {100 * j['pixels_over_0.05']:.1f}% of pixels by > 0.05; "
+                  f"largest distance {j['hausdorff_pct']:.2f}% of the diagonal")
     sheet = out / "contact_sheet.png"
     atomic_write(sheet, lambda tmp: Image.fromarray(contact_sheet(previews)).save(tmp, format="PNG"))
     return {"frames": len(frames), "frames_dir": str(out / "frames"), "contact_sheet": str(sheet),

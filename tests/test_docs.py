@@ -1,5 +1,6 @@
 """The README and the scenes/ examples are executed, so the documentation cannot drift."""
 
+import json
 import os
 import re
 import shlex
@@ -69,6 +70,12 @@ def test_demo_scene_renders_end_to_end(tmp_path, assets):
         assert np.abs(a.channels()["RGBA"].pixels.astype(np.float32) - b.channels()["RGBA"].pixels.astype(np.float32)).mean() > 0.01
     assert (out / "contact_sheet.png").stat().st_size > 0 and (out / "morph.glb").stat().st_size > 0
     assert len(list((out / "keyframes").glob("*.json"))) == 3
+    jumps = json.loads((out / "swap_jumps.json").read_text())
+    assert sorted(jumps) == ["0", "1", "2"] and all(j["mean_abs_rgb"] > 0 for j in jumps.values())
+    with OpenEXR.File(str(frames[0])) as f:
+        assert f.header()["morph:shows"] == "original"
+    with OpenEXR.File(str(frames[1])) as f:
+        assert f.header()["morph:shows"] == "lattice"
 
 
 def test_bad_scene_file_names_the_key(tmp_path, assets):
