@@ -82,8 +82,14 @@ def load():
     if "mi" in _state:
         return _state["mi"], _state["dr"]
     variant = variant_name()
-    if variant.startswith("llvm") and "drjit" not in sys.modules:
-        os.environ["DRJIT_LIBLLVM_PATH"] = find_libllvm()
+    if "drjit" not in sys.modules:
+        # set before the first import whatever the variant: Dr.Jit loads LLVM lazily, and a process that
+        # imported it without the variable would pick the system's LLVM 15 and abort later
+        try:
+            os.environ["DRJIT_LIBLLVM_PATH"] = find_libllvm()
+        except MorphBackendError:
+            if variant.startswith("llvm"):
+                raise
     try:
         import drjit as dr
         import mitsuba as mi

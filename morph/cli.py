@@ -46,6 +46,11 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("scene", metavar="SCENE", help="scene TOML (format: morph/scene_file.py)")
     a.add_argument("--frames", metavar="SPEC", help="frames to write: N, A-B or a comma list (default: all)")
     a.add_argument("-o", "--output", metavar="DIR", default="out/animate", help="output folder")
+    r = sub.add_parser("render", help="render a scene's frames to multi-channel OpenEXR files")
+    r.add_argument("scene", metavar="SCENE", help="scene TOML (format: morph/scene_file.py)")
+    r.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
+    r.add_argument("-o", "--output", metavar="PATTERN", default="out/render/morph.####.exr",
+                   help="frame file pattern; the run of # is the frame number (default out/render/morph.####.exr)")
     d = sub.add_parser("demo", help="fit, morph and render a scene file end to end (the README's main job)")
     d.add_argument("scene", metavar="SCENE", nargs="?", default="scenes/paper_demo.toml", help="scene TOML")
     d.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
@@ -83,6 +88,12 @@ def main(argv=None) -> int:
             print(f"  frames (OpenEXR, linear): {res['frames_dir']}/morph.####.exr")
             print(f"  contact sheet: {res['contact_sheet']}")
             print(f"  animated glTF (morph targets): {res['gltf']}")
+            return 0
+        if args.command == "render":
+            from render.sequence import render_sequence
+            res = render_sequence(args.scene, args.output, args.frames)
+            print(f"rendered {res['frames']} frames in {res['seconds']:.0f} s ({res['mean_frame_s']:.2f} s per frame): "
+                  f"{res['pattern']}")
             return 0
         if args.command == "animate":
             from .animate import animate

@@ -16,6 +16,8 @@
     width = 256
     height = 192
     spp = 16
+    fov = 38.0                 # degrees
+    compression = "zip"        # zip | piz (lossless)
 
     [[keyframe]]               # two or more, in order
     mesh = "$MORPH_ASSETS/khronos_duck/Duck.glb"    # environment variables are expanded
@@ -62,6 +64,8 @@ class RenderSpec:
     width: int = field(default=256, metadata={"doc": "image width", "range": (1, 16384)})
     height: int = field(default=192, metadata={"doc": "image height", "range": (1, 16384)})
     spp: int = field(default=16, metadata={"doc": "samples per pixel", "range": (1, 1 << 16)})
+    fov: float = field(default=38.0, metadata={"doc": "horizontal field of view, degrees", "range": (0.01, 170.0)})
+    compression: str = field(default="zip", metadata={"doc": "lossless EXR compression", "choices": ("zip", "piz")})
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,9 @@ class MorphRenderer:
                  originals: list[OriginalMesh] | tuple = ()):
         mi, dr = backend.load()
         self.mi, self.dr = mi, dr
+        self.eye, self.target = np.array(camera["to_world"][1]), np.array(camera["to_world"][2])
+        self.size = (camera["film"]["width"], camera["film"]["height"])
+        self._pixel_uv = None
         d = morph_scene(camera, ground_y)
         d["sensor"]["to_world"] = mi.ScalarTransform4f().look_at(*[mi.ScalarPoint3f(*v) for v in camera["to_world"][1:]])
         d["key"]["to_world"] = mi.ScalarTransform4f(key_light_matrix().tolist())
@@ -104,8 +107,9 @@ class MorphRenderer:
 
     def render(self, positions: np.ndarray, normals: np.ndarray, colors: np.ndarray, seed: int = 0,
                original: int | None = None) -> np.ndarray:
-        """Linear RGBA ``(h, w, 4)`` float32 of one frame: the lattice state given, or with
-        ``original = k`` the original model of keyframe ``k`` instead."""
+        """Linear ``(h, w, 13)`` float32 of one frame (RGBA, then the AOVs of
+        :data:`render.scene_dict.AOVS`): the lattice state given, or with ``original = k`` the original
+        model of keyframe ``k`` instead."""
         mi = self.mi
         p = self.params
         if original is None:
@@ -124,3 +128,34 @@ class MorphRenderer:
         p.update()
         img = mi.render(self.scene, seed=seed)
         return np.array(img, dtype=np.float32)
+
+    def render_passes(self, positions, normals, colors, seed: int = 0, original: int | None = None) -> dict:
+        """Beauty and AOVs of one frame (:mod:`render.passes`), with exact ids and camera depth."""
+        from .passes import camera_depth, split_channels
+
+        passes = split_channels(self.render(positions, normals, colors, seed, original))
+        passes["id"] = self.pixel_ids()
+        passes["Z"] = camera_depth(passes["position"], passes["id"], self.eye, self.target)
+        return passes
+
+    def id_names(self) -> dict:
+        """Object id -> name: 0 background, then the scene's shapes in order (lights included)."""
+        return {0: "background", **{i + 1: s.id() for i, s in enumerate(self.scene.shapes())}}
+
+    def pixel_ids(self) -> np.ndarray:
+        """``(h, w)`` exact object id at each pixel centre: one primary ray per pixel."""
+        mi = self.mi
+        if self._pixel_uv is None:
+            w, h = self.size
+            y, x = np.mgrid[0:h, 0:w]
+            self._pixel_uv = mi.Point2f(np.ascontiguousarray((x.ravel() + 0.5) / w, dtype=np.float32),
+                                        np.ascontiguousarray((y.ravel() + 0.5) / h, dtype=np.float32))
+        sensor = self.scene.sensors()[0]
+        ray, _ = sensor.sample_ray(0.0, 0.0, self._pixel_uv, mi.Point2f(0.5, 0.5))
+        pi = self.scene.ray_intersect_preliminary(ray)
+        valid = np.array(pi.is_valid(), dtype=bool)
+        ids = np.zeros(valid.shape, dtype=np.float32)
+        for i, shape in enumerate(self.scene.shapes()):
+            ids[np.array(pi.shape == mi.ShapePtr(shape), dtype=bool) & valid] = i + 1
+        w, h = self.size
+        return ids.reshape(h, w)

@@ -5,6 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 
+#: AOVs rendered beside the beauty, in this channel order after R, G, B, A
+AOVS = "albedo:albedo,nn:sh_normal,pos:position"
+
+
 def look_at_camera(eye, target, up=(0.0, 1.0, 0.0), fov=35.0, width=320, height=240, spp=16, seed=0) -> dict:
     return {"type": "perspective", "fov": float(fov), "near_clip": 0.01, "far_clip": 1000.0,
             "to_world": ("look_at", tuple(map(float, eye)), tuple(map(float, target)), tuple(map(float, up))),
@@ -19,7 +23,8 @@ def morph_scene(camera: dict, ground_y: float) -> dict:
     added by the caller (it is built in memory)."""
     return {
         "type": "scene",
-        "integrator": {"type": "path", "max_depth": 6},
+        # the beauty (a path tracer) and, in the same pass, the compositing AOVs (render/passes.py)
+        "integrator": {"type": "aov", "aovs": AOVS, "integrator": {"type": "path", "max_depth": 6}},
         "sensor": camera,
         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.35, 0.38, 0.42]}},
         "key": {"type": "rectangle", "to_world": ("key_light",),

@@ -1,16 +1,19 @@
-"""A morph sequence from a scene file, end to end: fit every keyframe, interpolate, render, preview.
+"""Rendering a morph sequence from a scene file: fit every keyframe, interpolate, render, write frames.
 
-This is the README's main job (``morph demo scenes/paper_demo.toml``); the scene format is documented
-in :mod:`morph.scene_file`. Outputs in the output folder: ``frames/morph.####.exr`` (linear Rec.709
-RGBA, half float, ZIP, with ``chromaticities``), ``frames/morph.####.png`` (sRGB previews),
-``contact_sheet.png``, ``morph.glb`` (morph targets + animation), ``keyframes/*.json`` fit reports and
-``swap_jumps.json``: at each keyframe, how much the rendered original differs from the rendered
-approximation it replaces (the jump of the swap, paper section 2) and the largest geometric distance.
+``morph render SCENE --frames SPEC -o out/name.####.exr`` writes the frames (passes and header:
+:mod:`render.passes`); ``morph demo`` (the README's main job) also writes sRGB previews, a contact sheet,
+``morph.glb`` and the keyframes' fit reports. The scene format is :mod:`morph.scene_file`.
+
+Keyframes and holds show the original models (paper section 2), swapped in within the same scene;
+``swap_jumps.json`` records, per keyframe, how much the rendered original differs from the rendered
+approximation it replaces (the jump of the swap) and the largest geometric distance between them.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -18,23 +21,24 @@ from pathlib import Path
 import numpy as np
 
 from morph.color import linear_to_srgb8
+from morph.errors import MorphInputError
 
 
 def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def write_exr(path: Path, rgba: np.ndarray, header_extra: dict) -> None:
-    import OpenEXR
+def frame_path(pattern: str, frame: int) -> Path:
+    """``name.####.exr`` -> ``name.0007.exr`` (the run of ``#`` sets the padding)."""
+    return Path(re.sub(r"#+", lambda m: f"{frame:0{len(m.group(0))}d}", pattern, count=1))
 
-    from morph.atomic import atomic_write
 
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
-              # Rec.709 primaries, D65 white: linear scene-referred values
-              "chromaticities": (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)}
-    header.update(header_extra)
-    channels = {"RGBA": np.ascontiguousarray(rgba.astype(np.float16))}
-    atomic_write(path, lambda tmp: OpenEXR.File(header, channels).write(str(tmp)))
+def check_pattern(pattern: str) -> str:
+    if not re.search(r"#+", Path(pattern).name):
+        raise MorphInputError(f"-o {pattern}: the file name needs a run of '#' for the frame number, e.g. name.####.exr")
+    if not pattern.endswith(".exr"):
+        raise MorphInputError(f"-o {pattern}: frames are OpenEXR files; the name must end in .exr")
+    return pattern
 
 
 def contact_sheet(images: list[np.ndarray], columns: int = 6) -> np.ndarray:
@@ -66,60 +70,91 @@ def original_in_render_frame(mesh, key):
                         colors=np.repeat(colors, 3, axis=0))
 
 
-def run_demo(scene_path: str | Path, out_dir: str | Path, frames_spec: str | None = None) -> dict:
-    """Fit, interpolate and render the scene; returns a summary with the output paths."""
+def scene_hash(scene) -> str:
+    """Fingerprint of a job: the scene file's bytes and every input file's bytes."""
+    h = hashlib.sha256(Path(scene.path).read_bytes())
+    for p in list(scene.meshes) + [t for t in scene.textures if t is not None]:
+        h.update(Path(p).read_bytes())
+    return h.hexdigest()
+
+
+def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, extras_dir: Path | None = None) -> dict:
+    """Render the requested frames to ``pattern``; with ``extras_dir`` also previews, contact sheet,
+    glTF, fit reports and swap jumps there. Returns a summary."""
     from PIL import Image
 
+    from morph import backend
     from morph.animate import fit_scene, frame_state, write_gltf
     from morph.atomic import atomic_write, check_writable
     from morph.scene_file import load_scene, parse_frames
 
     from .mitsuba_scene import MorphRenderer
+    from .passes import write_frame_exr
     from .scene_dict import look_at_camera
 
+    check_pattern(pattern)
     scene = load_scene(scene_path)
     frames = parse_frames(frames_spec, scene.timeline)
-    out = Path(out_dir)
-    check_writable(out / "frames" / "x.exr", "frames")
-    check_writable(out / "keyframes" / "x.json", "reports")
+    check_writable(frame_path(pattern, frames[0]), "frames")
+    if extras_dir is not None:
+        check_writable(extras_dir / "keyframes" / "x.json", "reports")
     t0 = time.perf_counter()
-    fs = fit_scene(scene, out / "keyframes")
-    write_gltf(out / "morph.glb", fs)
-    ground = min(float(k.local[:, 1].min()) for k in fs.keys)
+    fs = fit_scene(scene, None if extras_dir is None else extras_dir / "keyframes")
     r = scene.render
-    camera = look_at_camera((0.0, 0.25, 1.5), (0.0, -0.02, 0.0), fov=38, width=r.width, height=r.height, spp=r.spp)
+    eye, target = (0.0, 0.25, 1.5), (0.0, -0.02, 0.0)
+    camera = look_at_camera(eye, target, fov=r.fov, width=r.width, height=r.height, spp=r.spp)
+    ground = min(float(k.local[:, 1].min()) for k in fs.keys)
     originals = [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)]
     renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals)
-    previews, frame_times = [], []
-    jumps: dict = {}
+    fingerprint = scene_hash(scene)
+    settings = {"width": r.width, "height": r.height, "spp": r.spp, "fov": r.fov, "integrator": "path",
+                "max_depth": 6, "filter": "box", "compression": r.compression}
+    software = backend.versions()
+    ids = ",".join(f"{k}={v}" for k, v in renderer.id_names().items())
+    previews, frame_times, jumps = [], [], {}
     for n, f in enumerate(frames, 1):
         pos, col, nor, ft = frame_state(fs, f)
         tf = time.perf_counter()
-        # keyframes and holds show the original model (paper section 2)
-        rgba = renderer.render(pos, nor, col, seed=f, original=ft.keyframe)
-        if ft.keyframe is not None and ft.keyframe not in jumps:
+        passes = renderer.render_passes(pos, nor, col, seed=f, original=ft.keyframe)
+        seconds = time.perf_counter() - tf
+        frame_times.append(seconds)
+        if extras_dir is not None and ft.keyframe is not None and ft.keyframe not in jumps:
             # the jump the swap causes: the same frame with the approximation instead, same seed
             approx = renderer.render(pos, nor, col, seed=f)
-            diff = np.abs(approx[..., :3] - rgba[..., :3]).max(axis=2)
+            diff = np.abs(approx[..., :3] - passes["rgba"][..., :3]).max(axis=2)
             jumps[ft.keyframe] = {"frame": f, "mean_abs_rgb": float(diff.mean()),
                                   "pixels_over_0.05": float((diff > 0.05).mean()),
                                   "hausdorff_pct": fs.reports[ft.keyframe]["distance"]["hausdorff_pct"]}
-        frame_times.append(time.perf_counter() - tf)
-        write_exr(out / "frames" / f"morph.{f:04d}.exr", rgba,
-                  {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path),
-                   "morph:shows": "original" if ft.keyframe is not None else "lattice"})
-        srgb = linear_to_srgb8(rgba[..., :3])
-        atomic_write(out / "frames" / f"morph.{f:04d}.png", lambda tmp: Image.fromarray(srgb).save(tmp, format="PNG"))
-        previews.append(srgb)
-        _progress(f"[render] frame {f} ({n}/{len(frames)}, {100 * n // len(frames)}%) {frame_times[-1]:.2f} s")
-    atomic_write(out / "swap_jumps.json", lambda tmp: Path(tmp).write_text(json.dumps(
-        {str(k): v for k, v in sorted(jumps.items())}, indent=2)))
-    for k, j in sorted(jumps.items()):
-        _progress(f"[swap] keyframe {k} (frame {j['frame']}): original vs approximation differ by "
-                  f"{j['mean_abs_rgb']:.4f} mean |RGB|, {100 * j['pixels_over_0.05']:.1f}% of pixels by > 0.05; "
-                  f"largest distance {j['hausdorff_pct']:.2f}% of the diagonal")
-    sheet = out / "contact_sheet.png"
-    atomic_write(sheet, lambda tmp: Image.fromarray(contact_sheet(previews)).save(tmp, format="PNG"))
-    return {"frames": len(frames), "frames_dir": str(out / "frames"), "contact_sheet": str(sheet),
-            "gltf": str(out / "morph.glb"), "seconds": time.perf_counter() - t0,
-            "mean_frame_s": float(np.mean(frame_times))}
+        header = {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path),
+                  "morph:scene_sha256": fingerprint, "morph:shows": "original" if ft.keyframe is not None else "lattice",
+                  "morph:ids": ids, "morph:software": software, "morph:render": settings,
+                  "morph:render_seconds": float(seconds)}
+        path = frame_path(pattern, f)
+        write_frame_exr(path, passes, header, r.compression)
+        if extras_dir is not None:
+            srgb = linear_to_srgb8(passes["rgba"][..., :3])
+            atomic_write(path.with_suffix(".png"), lambda tmp: Image.fromarray(srgb).save(tmp, format="PNG"))
+            previews.append(srgb)
+        _progress(f"[render] frame {f} ({n}/{len(frames)}, {100 * n // len(frames)}%) {seconds:.2f} s -> {path}")
+    out = {"frames": len(frames), "pattern": pattern, "seconds": time.perf_counter() - t0,
+           "mean_frame_s": float(np.mean(frame_times))}
+    if extras_dir is not None:
+        atomic_write(extras_dir / "swap_jumps.json", lambda tmp: Path(tmp).write_text(json.dumps(
+            {str(k): v for k, v in sorted(jumps.items())}, indent=2)))
+        for k, j in sorted(jumps.items()):
+            _progress(f"[swap] keyframe {k} (frame {j['frame']}): original vs approximation differ by "
+                      f"{j['mean_abs_rgb']:.4f} mean |RGB|, {100 * j['pixels_over_0.05']:.1f}% of pixels by > 0.05; "
+                      f"largest distance {j['hausdorff_pct']:.2f}% of the diagonal")
+        sheet = extras_dir / "contact_sheet.png"
+        atomic_write(sheet, lambda tmp: Image.fromarray(contact_sheet(previews)).save(tmp, format="PNG"))
+        write_gltf(extras_dir / "morph.glb", fs)
+        out.update(contact_sheet=str(sheet), gltf=str(extras_dir / "morph.glb"))
+    return out
+
+
+def run_demo(scene_path: str | Path, out_dir: str | Path, frames_spec: str | None = None) -> dict:
+    """The README's main job: frames, previews, contact sheet, glTF and reports under ``out_dir``."""
+    out = Path(out_dir)
+    res = render_sequence(scene_path, str(out / "frames" / "morph.####.exr"), frames_spec, extras_dir=out)
+    res["frames_dir"] = str(out / "frames")
+    return res

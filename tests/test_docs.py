@@ -32,6 +32,7 @@ def test_readme_examples_run(tmp_path, assets):
                            capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, (line, r.stderr)
     assert len(list((tmp_path / "paper_meshes" / "frames").glob("morph.*.ply"))) == 4
+    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == ["paper.0012.exr", "paper.0013.exr"]
     for name in ("duck.lattice.npz", "duck_fit.glb", "duck_report.json", "spot_fit.ply", "vase_paper.json",
                  "paper_meshes/morph.glb"):
         assert (tmp_path / name).stat().st_size > 0
