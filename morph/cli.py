@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
     r.add_argument("-o", "--output", metavar="PATTERN", default="out/render/morph.####.exr",
                    help="frame file pattern; the run of # is the frame number (default out/render/morph.####.exr)")
+    pv = sub.add_parser("preview", help="H.264 movie and contact sheet of rendered frames (sRGB display transform)")
+    pv.add_argument("frames", metavar="PATTERN", help="rendered frames, e.g. out/render/morph.####.exr")
+    pv.add_argument("-o", "--output", metavar="MOVIE", default="preview.mp4", help="movie to write (.mp4)")
+    pv.add_argument("--sheet", metavar="PNG", help="also write a contact sheet")
+    pv.add_argument("--fps", type=float, default=24.0, help="frames per second (default 24)")
     d = sub.add_parser("demo", help="fit, morph and render a scene file end to end (the README's main job)")
     d.add_argument("scene", metavar="SCENE", nargs="?", default="scenes/paper_demo.toml", help="scene TOML")
     d.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
@@ -86,6 +91,7 @@ def main(argv=None) -> int:
             res = run_demo(args.scene, args.output, args.frames)
             print(f"rendered {res['frames']} frames in {res['seconds']:.0f} s ({res['mean_frame_s']:.2f} s per frame)")
             print(f"  frames (OpenEXR, linear): {res['frames_dir']}/morph.####.exr")
+            print(f"  movie (H.264, BT.709, sRGB display transform): {res['movie']}")
             print(f"  contact sheet: {res['contact_sheet']}")
             print(f"  animated glTF (morph targets): {res['gltf']}")
             return 0
@@ -94,6 +100,14 @@ def main(argv=None) -> int:
             res = render_sequence(args.scene, args.output, args.frames)
             print(f"rendered {res['frames']} frames in {res['seconds']:.0f} s ({res['mean_frame_s']:.2f} s per frame): "
                   f"{res['pattern']}")
+            return 0
+        if args.command == "preview":
+            from render.preview import preview
+            if not 0 < args.fps <= 240:
+                raise MorphInputError(f"--fps: {args.fps} is out of range (0..240]")
+            res = preview(args.frames, args.output, args.sheet, args.fps)
+            print(f"wrote {res['movie']} ({res['frames']} frames, H.264, BT.709)"
+                  + (f" and {res['sheet']}" if res["sheet"] else ""))
             return 0
         if args.command == "animate":
             from .animate import animate

@@ -2,7 +2,7 @@
 
 ``morph render SCENE --frames SPEC -o out/name.####.exr`` writes the frames (passes and header:
 :mod:`render.passes`); ``morph demo`` (the README's main job) also writes sRGB previews, a contact sheet,
-``morph.glb`` and the keyframes' fit reports. The scene format is :mod:`morph.scene_file`.
+an H.264 movie (:mod:`render.preview`), ``morph.glb`` and the keyframes' fit reports. The scene format is :mod:`morph.scene_file`.
 
 Keyframes and holds show the original models (paper section 2), swapped in within the same scene;
 ``swap_jumps.json`` records, per keyframe, how much the rendered original differs from the rendered
@@ -136,7 +136,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
             atomic_write(path.with_suffix(".png"), lambda tmp: Image.fromarray(srgb).save(tmp, format="PNG"))
             previews.append(srgb)
         _progress(f"[render] frame {f} ({n}/{len(frames)}, {100 * n // len(frames)}%) {seconds:.2f} s -> {path}")
-    out = {"frames": len(frames), "pattern": pattern, "seconds": time.perf_counter() - t0,
+    out = {"frames": len(frames), "frame_numbers": frames, "pattern": pattern, "seconds": time.perf_counter() - t0,
            "mean_frame_s": float(np.mean(frame_times))}
     if extras_dir is not None:
         atomic_write(extras_dir / "swap_jumps.json", lambda tmp: Path(tmp).write_text(json.dumps(
@@ -155,6 +155,10 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
 def run_demo(scene_path: str | Path, out_dir: str | Path, frames_spec: str | None = None) -> dict:
     """The README's main job: frames, previews, contact sheet, glTF and reports under ``out_dir``."""
     out = Path(out_dir)
-    res = render_sequence(scene_path, str(out / "frames" / "morph.####.exr"), frames_spec, extras_dir=out)
+    pattern = str(out / "frames" / "morph.####.exr")
+    res = render_sequence(scene_path, pattern, frames_spec, extras_dir=out)
+    from .preview import display_frames, write_movie
+    write_movie(out / "morph.mp4", display_frames([frame_path(pattern, f) for f in res["frame_numbers"]]), 24.0)
     res["frames_dir"] = str(out / "frames")
+    res["movie"] = str(out / "morph.mp4")
     return res

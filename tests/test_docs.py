@@ -70,6 +70,9 @@ def test_demo_scene_renders_end_to_end(tmp_path, assets):
     with OpenEXR.File(str(frames[0])) as a, OpenEXR.File(str(frames[-1])) as b:
         assert np.abs(a.channels()["RGBA"].pixels.astype(np.float32) - b.channels()["RGBA"].pixels.astype(np.float32)).mean() > 0.01
     assert (out / "contact_sheet.png").stat().st_size > 0 and (out / "morph.glb").stat().st_size > 0
+    import imageio_ffmpeg
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-i", str(out / "morph.mp4")], capture_output=True, text=True)
+    assert "h264" in probe.stderr and "yuv420p(tv, bt709" in probe.stderr, probe.stderr
     assert len(list((out / "keyframes").glob("*.json"))) == 3
     jumps = json.loads((out / "swap_jumps.json").read_text())
     assert sorted(jumps) == ["0", "1", "2"] and all(j["mean_abs_rgb"] > 0 for j in jumps.values())

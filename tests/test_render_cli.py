@@ -108,3 +108,22 @@ def test_render_bad_input(tmp_path, assets, morph_cli, change, output, message):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], r.stderr
     assert not list((tmp_path / "out").glob("*.exr")) if (tmp_path / "out").exists() else True
+
+
+def test_preview_movie_and_sheet(tmp_path, assets, morph_cli):
+    import imageio_ffmpeg
+    from PIL import Image
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(SCENE.format(compression="zip"))
+    env = {"MORPH_ASSETS": str(assets)}
+    assert morph_cli("render", scene, "--frames", "1-4", "-o", tmp_path / "f" / "s.####.exr", env=env).returncode == 0
+    r = morph_cli("preview", tmp_path / "f" / "s.####.exr", "-o", tmp_path / "m.mp4", "--sheet", tmp_path / "c.png")
+    assert r.returncode == 0, r.stderr
+    probe = __import__("subprocess").run([imageio_ffmpeg.get_ffmpeg_exe(), "-i", str(tmp_path / "m.mp4")],
+                                         capture_output=True, text=True)
+    assert "h264" in probe.stderr and "yuv420p(tv, bt709" in probe.stderr and "40x30" in probe.stderr
+    sheet = np.asarray(Image.open(tmp_path / "c.png"))
+    assert sheet.shape == (30 + 8, 6 * 44 + 4, 3)
+    bad = morph_cli("preview", tmp_path / "nothing.####.exr", "-o", tmp_path / "n.mp4")
+    assert bad.returncode == 2 and "no frames match" in bad.stderr and not (tmp_path / "n.mp4").exists()
