@@ -8,16 +8,18 @@ Stage 1, as the paper says, for every row slice:
    (``[[fit.arc]]``);
 2. the *search line* from each lattice point toward its reference point;
 3. the intersection with the source **nearest the lattice point's current position**: one ray from the
-   point toward the reference point (up to it) and one away from it, all in one batch; the nearer hit
-   wins (paper Fig. 4);
+   point toward the reference point (up to it) and, unless the ellipsoid provably contains the source
+   and the reference points (then nothing can lie behind the point), one away from it, all in one
+   batch; the nearer hit wins (paper Fig. 4);
 4. attributes at the hit (:mod:`morph.attributes`).
 
 Then, in order:
 
-5. **automatic arc division** (Fig. 5): a slice with points that got no destination is split into
-   ``k = 2, 3, ... max_arcs`` equal arcs (two phase offsets each), each arc's reference point the mean of
-   its own lattice points; the division that gives the most missing points a destination is kept (the
-   first that gives all of them one). Points that already had a destination keep it;
+5. **automatic arc division** (Fig. 5, :func:`auto_arc_division`): a slice with points that got no
+   destination gets reference points placed inside the loops of the source's cross-section, or, failing
+   that, is split into ``k = 2 .. max_arcs`` equal arcs with their own reference points; the first
+   division that gives every missing point a destination is kept (else the best). Points that already
+   had a destination keep it;
 6. explicit destinations from the settings (Fig. 7);
 7. points still without a destination: position and attributes interpolated from neighbouring hits
    (harmonic interpolation over the lattice graph, the paper's rule), flagged ``interpolated``;
