@@ -17,7 +17,9 @@ A short tour::
 
 Modules, in dependency order: ``errors``, ``color``, ``texture``, ``mesh_io``, ``lattice``, ``backend``
 (the one place that imports Mitsuba / Dr.Jit), ``raycast`` / ``raycast_numpy``, ``closest``,
-``attributes``, ``slices``, ``settings``, ``fit``, ``refine``, ``report``, ``lattice_file``, ``export``.
+``attributes``, ``slices``, ``config``, ``settings``, ``fit``, ``refine``, ``report``, ``heatmap``,
+``lattice_file``, ``gltf``, ``export``, ``fit_file``; for sequences ``timeline``, ``scene_file``,
+``interpolate``, ``animate``; ``cli`` last. Rendering lives in the sibling package ``render``.
 """
 
 from .errors import MorphBackendError, MorphError, MorphInputError
