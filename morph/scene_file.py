@@ -18,6 +18,7 @@
     spp = 16
     fov = 38.0                 # degrees
     compression = "zip"        # zip | piz (lossless)
+    denoise = "layer"          # layer (denoised.R/G/B beside the beauty) | replace | off
 
     [[keyframe]]               # two or more, in order
     mesh = "$MORPH_ASSETS/khronos_duck/Duck.glb"    # environment variables are expanded
@@ -66,6 +67,9 @@ class RenderSpec:
     spp: int = field(default=16, metadata={"doc": "samples per pixel", "range": (1, 1 << 16)})
     fov: float = field(default=38.0, metadata={"doc": "horizontal field of view, degrees", "range": (0.01, 170.0)})
     compression: str = field(default="zip", metadata={"doc": "lossless EXR compression", "choices": ("zip", "piz")})
+    denoise: str = field(default="layer", metadata={
+        "doc": "Open Image Denoise: 'layer' adds denoised.R/G/B beside the beauty, 'replace' replaces it, 'off'",
+        "choices": ("off", "layer", "replace")})
 
 
 @dataclass(frozen=True)

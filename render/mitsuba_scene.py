@@ -106,7 +106,7 @@ class MorphRenderer:
                 self.params[f"{name}.vertex_normals"] = mi.Float(_flat(original.normals))
 
     def render(self, positions: np.ndarray, normals: np.ndarray, colors: np.ndarray, seed: int = 0,
-               original: int | None = None) -> np.ndarray:
+               original: int | None = None, spp: int = 0) -> np.ndarray:
         """Linear ``(h, w, 13)`` float32 of one frame (RGBA, then the AOVs of
         :data:`render.scene_dict.AOVS`): the lattice state given, or with ``original = k`` the original
         model of keyframe ``k`` instead."""
@@ -126,7 +126,7 @@ class MorphRenderer:
                 self._place(f"original{original}", o.vertices, o)
             self.shown = original
         p.update()
-        img = mi.render(self.scene, seed=seed)
+        img = mi.render(self.scene, seed=seed, spp=spp)   # spp = 0: the sensor's sample count
         return np.array(img, dtype=np.float32)
 
     def render_passes(self, positions, normals, colors, seed: int = 0, original: int | None = None) -> dict:

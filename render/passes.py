@@ -10,6 +10,8 @@ Channels (all linear, scene-referred; no display transform is ever applied here)
 ``Z``              float     camera depth: distance along the camera's view axis (``inf`` = no hit)
 ``id``             float     exact object id of the surface under the pixel centre (one primary ray per
                              pixel, not a filtered average); the header's ``morph:ids`` names them
+``denoised.R/G/B`` half      Open Image Denoise result (``[render] denoise = "layer"``; see
+                             :mod:`render.denoise`)
 =================  ========  =====================================================================
 
 Header: ``chromaticities`` (Rec.709 primaries, D65), the chosen lossless compression (ZIP or PIZ) and
@@ -55,6 +57,9 @@ def write_frame_exr(path: Path, passes: dict, header: dict, compression: str = "
     for i, c in enumerate("XYZ"):
         channels[f"N.{c}"] = half(passes["normal"][..., i])
         channels[f"P.{c}"] = full(passes["position"][..., i])
+    if "denoised" in passes:
+        for i, c in enumerate("RGB"):
+            channels[f"denoised.{c}"] = half(passes["denoised"][..., i])
     channels["Z"] = full(passes["Z"])
     channels["id"] = full(passes["id"])
     h = {"compression": OpenEXR.ZIP_COMPRESSION if compression == "zip" else OpenEXR.PIZ_COMPRESSION,

@@ -88,6 +88,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     from morph.atomic import atomic_write, check_writable
     from morph.scene_file import load_scene, parse_frames
 
+    from .denoise import denoise
     from .mitsuba_scene import MorphRenderer
     from .passes import write_frame_exr
     from .scene_dict import look_at_camera
@@ -108,7 +109,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals)
     fingerprint = scene_hash(scene)
     settings = {"width": r.width, "height": r.height, "spp": r.spp, "fov": r.fov, "integrator": "path",
-                "max_depth": 6, "filter": "box", "compression": r.compression}
+                "max_depth": 6, "filter": "box", "compression": r.compression, "denoise": r.denoise}
     software = backend.versions()
     ids = ",".join(f"{k}={v}" for k, v in renderer.id_names().items())
     previews, frame_times, jumps = [], [], {}
@@ -116,6 +117,12 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
         pos, col, nor, ft = frame_state(fs, f)
         tf = time.perf_counter()
         passes = renderer.render_passes(pos, nor, col, seed=f, original=ft.keyframe)
+        if r.denoise != "off":
+            clean = denoise(passes["rgba"][..., :3], passes["albedo"], passes["normal"])
+            if r.denoise == "replace":
+                passes["rgba"] = np.concatenate([clean, passes["rgba"][..., 3:]], axis=-1)
+            else:
+                passes["denoised"] = clean
         seconds = time.perf_counter() - tf
         frame_times.append(seconds)
         if extras_dir is not None and ft.keyframe is not None and ft.keyframe not in jumps:

@@ -57,3 +57,29 @@ def test_original_swap_and_determinism():
     # the red box is visible instead of the grey ellipsoid
     red = (original[..., 0] > 1.5 * original[..., 1]).mean()
     assert red > 0.02 and (lattice[..., 0] > 1.5 * lattice[..., 1]).mean() < 0.001
+
+
+def test_denoised_frame_is_closer_to_a_high_sample_reference(assets):
+    from morph.animate import fit_scene, frame_state
+    from morph.scene_file import load_scene
+    from render.denoise import denoise
+    from render.sequence import original_in_render_frame
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scene_file = Path(tmp) / "s.toml"
+        scene_file.write_text(f'[fit]\nrows = 32\ncols = 64\n[[keyframe]]\nmesh = "{assets}/khronos_duck/Duck.glb"\n'
+                              f'[[keyframe]]\nmesh = "{assets}/keenan_crane/spot/spot_control_mesh.obj"\n')
+        fs = fit_scene(load_scene(scene_file))
+    cam = look_at_camera((0, 0.25, 1.5), (0, -0.02, 0), width=96, height=72, spp=4)
+    r = MorphRenderer(fs.faces, len(fs.keys[0].local), cam, min(float(k.local[:, 1].min()) for k in fs.keys),
+                      [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)])
+    pos, col, nor, _ = frame_state(fs, 5)
+    noisy = r.render_passes(pos, nor, col, seed=1)
+    reference = r.render(pos, nor, col, seed=2, spp=512)[..., :3]
+    clean = denoise(noisy["rgba"][..., :3], noisy["albedo"], noisy["normal"])
+    err_noisy = float(np.mean((noisy["rgba"][..., :3] - reference) ** 2))
+    err_clean = float(np.mean((clean - reference) ** 2))
+    assert np.isfinite(clean).all()
+    assert err_clean < 0.5 * err_noisy, (err_clean, err_noisy)

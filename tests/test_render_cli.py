@@ -27,7 +27,8 @@ mesh = "$MORPH_ASSETS/keenan_crane/spot/spot_control_mesh.obj"
 mesh = "$MORPH_ASSETS/odedstein_meshes/penguin/penguin_control_mesh.obj"
 """
 
-CHANNELS = {"R", "G", "B", "A", "albedo.R", "albedo.G", "albedo.B", "N.X", "N.Y", "N.Z", "P.X", "P.Y", "P.Z", "Z", "id"}
+CHANNELS = {"R", "G", "B", "A", "albedo.R", "albedo.G", "albedo.B", "N.X", "N.Y", "N.Z", "P.X", "P.Y", "P.Z", "Z", "id",
+            "denoised.R", "denoised.G", "denoised.B"}
 
 
 @pytest.mark.parametrize("compression", ["zip", "piz"])
@@ -43,7 +44,7 @@ def test_render_frames(tmp_path, assets, morph_cli, compression):
         ch = {k: v.pixels for k, v in f.channels().items()}
         header = dict(f.header())
     assert set(ch) == CHANNELS
-    for name in ("R", "G", "B", "A", "albedo.R", "N.X"):
+    for name in ("R", "G", "B", "A", "albedo.R", "N.X", "denoised.R"):
         assert ch[name].dtype == np.float16, name
     for name in ("P.X", "Z", "id"):
         assert ch[name].dtype == np.float32, name
@@ -54,6 +55,8 @@ def test_render_frames(tmp_path, assets, morph_cli, compression):
     assert len(header["morph:scene_sha256"]) == 64 and header["morph:render_seconds"] > 0
     assert json.loads(header["morph:software"])["mitsuba"] == "3.9.1"
     assert json.loads(header["morph:render"])["filter"] == "box"
+    assert json.loads(header["morph:render"])["denoise"] == "layer"
+    assert np.isfinite(ch["denoised.G"]).all() and ch["denoised.G"].astype(np.float32).std() > 0.005
     rgb = np.stack([ch["R"], ch["G"], ch["B"]], -1).astype(np.float32)
     assert np.isfinite(rgb).all() and rgb.std() > 0.005 and rgb.max() > 0.05   # not blank, no NaN
     # ids are exact integers naming shapes; the morphing lattice covers some pixels
