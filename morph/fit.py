@@ -33,15 +33,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
 from .attributes import attributes_at
 from .closest import ClosestPointIndex
 from .lattice import (STATUS_ARC, STATUS_DESTINATION, STATUS_HIT, STATUS_INTERPOLATED, STATUS_MISS,
-                      STATUS_PINNED, CASE_NONE, Ellipsoid, Lattice, ellipsoid_points, lattice_edges,
-                      lattice_faces, rotation_for_up, rotation_from_euler_deg, vertex_normals)
+                      STATUS_PINNED, CASE_NONE, Ellipsoid, Lattice, ellipsoid_points,
+                      lattice_faces, lattice_graph, rotation_for_up, rotation_from_euler_deg, vertex_normals)
 from .mesh_io import SourceMesh
 from .settings import FitSettings
 
@@ -217,18 +216,6 @@ def auto_arc_division(caster, cutter, points, refs, face, rows, cols, max_arcs, 
     return out_refs, out_face, out_t, out_b, new, {int(r): int(v[1]) for r, v in arc_rows.items()}, rays
 
 
-@lru_cache(maxsize=16)
-def _lattice_graph(rows: int, cols: int):
-    """Adjacency (CSR) and uniform graph Laplacian of a lattice, built once per resolution."""
-    from scipy.sparse import coo_matrix, diags
-
-    edges = lattice_edges(rows, cols)
-    n = rows * cols + 2
-    a = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                   shape=(n, n)).tocsr()
-    return a, (diags(np.asarray(a.sum(axis=1)).ravel()) - a).tocsr()
-
-
 def harmonic_fill(values: np.ndarray, known: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """Fill unknown rows of ``values`` ``(n, d)`` with the harmonic interpolation of the known ones over
     the lattice graph (each unknown = mean of its neighbours). Unknowns with no path to a known point
@@ -239,7 +226,7 @@ def harmonic_fill(values: np.ndarray, known: np.ndarray, rows: int, cols: int) -
     unknown = ~known
     if not unknown.any() or not known.any():
         return values.copy()
-    a, lap = _lattice_graph(rows, cols)
+    a, lap = lattice_graph(rows, cols)
     # unknowns whose component (within the unknowns plus their known border) has no known point stay
     sub = a[unknown][:, unknown]
     _, comp = connected_components(sub, directed=False)
@@ -258,7 +245,7 @@ def _graph_distance(rows: int, cols: int, source: int, limit: int) -> np.ndarray
     """Hop distance ``(n,)`` from ``source`` over the lattice graph (``limit + 1`` beyond ``limit``)."""
     from scipy.sparse.csgraph import dijkstra
 
-    d = dijkstra(_lattice_graph(rows, cols)[0], unweighted=True, indices=source, limit=limit + 0.5)
+    d = dijkstra(lattice_graph(rows, cols)[0], unweighted=True, indices=source, limit=limit + 0.5)
     return np.where(np.isfinite(d), d, limit + 1)
 
 

@@ -213,6 +213,18 @@ def flat_index(rows: int, cols: int, index) -> int:
     return r * cols + c
 
 
+@lru_cache(maxsize=16)
+def lattice_graph(rows: int, cols: int):
+    """Adjacency (CSR) and uniform graph Laplacian of a lattice, built once per resolution."""
+    from scipy.sparse import coo_matrix, diags
+
+    edges = lattice_edges(rows, cols)
+    n = rows * cols + 2
+    a = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                   shape=(n, n)).tocsr()
+    return a, (diags(np.asarray(a.sum(axis=1)).ravel()) - a).tocsr()
+
+
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals ``(n, 3)`` of a triangle mesh."""
     tri = points[faces]

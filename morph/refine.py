@@ -42,7 +42,7 @@ import numpy as np
 
 from .attributes import attributes_at
 from .closest import ClosestPointIndex, sample_surface
-from .lattice import STATUS_REFINED, Lattice, lattice_edges, lattice_faces, vertex_normals
+from .lattice import STATUS_REFINED, Lattice, lattice_edges, lattice_faces, lattice_graph, vertex_normals
 
 #: stiffness schedule of the membrane term (relative to the data weight), two solves each
 SCHEDULE = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)
@@ -103,13 +103,13 @@ def _untangle(v, faces, edges, sn, tree_s, passes: int):
     return v
 
 
-def _membrane(edges: np.ndarray, n: int):
-    from scipy.sparse import coo_matrix, diags
+def _membrane(rows: int, cols: int):
+    """``L^T L`` of the lattice's uniform Laplacian ``L = I - D^-1 A`` (rows sum to 0)."""
+    from scipy.sparse import diags
 
-    adj = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-                     shape=(n, n)).tocsr()
+    adj = lattice_graph(rows, cols)[0]
     deg = np.asarray(adj.sum(axis=1)).ravel()
-    lap = (diags(np.ones(n)) - diags(1.0 / deg) @ adj).tocsr()  # uniform Laplacian, rows sum to 0
+    lap = (diags(np.ones(len(deg))) - diags(1.0 / deg) @ adj).tocsr()
     return (lap.T @ lap).tocsr()
 
 
@@ -132,7 +132,7 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     weight = np.minimum(1.0 + 4.0 * curv / max(float(np.percentile(curv, 90)), 1e-9), 5.0)
     tree_s = cKDTree(pts)
     edges = lattice_edges(lattice.rows, lattice.cols)
-    reg = _membrane(edges, n)
+    reg = _membrane(lattice.rows, lattice.cols)
     expected = ns / n
     schedule = SCHEDULE if settings.refine_iterations else ()
     steps = [a for a in schedule for _ in range(SOLVES_PER_STEP)][: settings.refine_iterations]
