@@ -35,15 +35,18 @@ class FittedScene:
     scene: Scene
     keys: tuple            # Keyframe per model
     faces: np.ndarray
-    reports: tuple
+    reports: tuple         # fit report per keyframe (None where not measured)
     meshes: tuple = ()     # the source models as fitted (after yaw), for swapping in the originals
 
 
-def _progress(msg: str) -> None:
+def progress(msg: str) -> None:
+    """One progress line on stderr (stdout stays for results)."""
     print(msg, file=sys.stderr, flush=True)
 
 
 def fit_scene(scene: Scene, report_dir: Path | None = None) -> FittedScene:
+    """Fit every keyframe. The fit reports (seconds of exact distance queries each) are only measured
+    when ``report_dir`` asks for them; a render node that just needs the lattices skips them."""
     from .fit import fit
     from .lattice import rotation_from_euler_deg
     from .mesh_io import SourceMesh, load_mesh
@@ -59,12 +62,16 @@ def fit_scene(scene: Scene, report_dir: Path | None = None) -> FittedScene:
     keys, reports = [], []
     for i, (path, mesh, settings) in enumerate(zip(scene.meshes, meshes, scene.fits)):
         res = fit(mesh, settings)
-        rep = fit_report(mesh, res.lattice, res.stats)
-        reports.append(rep)
-        if report_dir is not None:
+        seconds = res.stats.timings_ms["total"] / 1e3
+        if report_dir is None:
+            reports.append(None)
+            progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: {seconds:.1f} s")
+        else:
+            rep = fit_report(mesh, res.lattice, res.stats)
+            reports.append(rep)
             atomic_write(report_dir / f"{i:02d}_{path.stem}.json", lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=2)))
-        _progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the "
-                  f"diagonal, {rep['timings_ms']['total'] / 1e3:.1f} s")
+            progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the "
+                      f"diagonal, {seconds:.1f} s")
         keys.append(keyframe(res.lattice))
     return FittedScene(scene, tuple(keys), res.lattice.faces, tuple(reports), tuple(meshes))
 
@@ -106,6 +113,6 @@ def animate(scene: Scene, frames: list[int], out_dir: str | Path) -> dict:
     for n, f in enumerate(frames, 1):
         pos, col, nor, _ = frame_state(fs, f)
         export_mesh(out / "frames" / f"morph.{f:04d}.ply", pos, fs.faces, nor, col)
-        _progress(f"[animate] frame {f} ({100 * n // len(frames)}%)")
+        progress(f"[animate] frame {f} ({100 * n // len(frames)}%)")
     glb = write_gltf(out / "morph.glb", fs)
     return {"frames": len(frames), "frames_dir": str(out / "frames"), "gltf": str(glb), "fitted": fs}

@@ -14,18 +14,14 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from morph.animate import progress as _progress
 from morph.color import linear_to_srgb8
 from morph.errors import MorphInputError
-
-
-def _progress(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
 
 
 def frame_path(pattern: str, frame: int) -> Path:
