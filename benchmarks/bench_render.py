@@ -30,7 +30,8 @@ def main() -> None:
     from morph import backend
     from morph.animate import fit_scene, frame_state
     from morph.scene_file import load_scene
-    from render.mitsuba_scene import MorphRenderer
+    from morph.render_settings import CameraSpec, camera_at
+    from render.mitsuba_scene import MorphRenderer, ShownState
     from render.passes import camera_depth, split_channels, write_frame_exr
     from render.scene_dict import look_at_camera
     from render.sequence import original_in_render_frame
@@ -47,22 +48,21 @@ def main() -> None:
         ground = min(float(k.local[:, 1].min()) for k in fs.keys)
         eye, target = (0.0, 0.25, 1.5), (0.0, -0.02, 0.0)
 
+        orbit = CameraSpec(eye=eye, target=target, fov=38.0, orbit=30.0)      # the camera moves every frame
         cam = look_at_camera(eye, target, fov=38, width=1280, height=720, spp=64)
         r = MorphRenderer(fs.faces, len(fs.keys[0].local), cam, ground, originals)
         print("1280x720, 64 spp, duck -> triceratops (in-between frames), ms per frame:")
         print(f"{'frame':>5} {'update':>8} {'render':>9} {'ids+Z':>7} {'exr':>7} {'other %':>8}")
+        print("(update: lattice and camera; render: the kernel in 16-spp passes and their accumulation)")
         for f in range(2, 8):
             pos, col, nor, ft = frame_state(fs, f * 25)
+            state = ShownState(pos, nor, col, None, camera_at(orbit, f, 8))
             t0 = time.perf_counter()
-            p = r.params
-            p["morph.vertex_positions"] = mi.Float(np.ascontiguousarray(pos, dtype=np.float32).ravel())
-            p["morph.vertex_normals"] = mi.Float(np.ascontiguousarray(nor, dtype=np.float32).ravel())
-            p["morph.vertex_color"] = mi.Float(np.ascontiguousarray(np.clip(col, 0, 1), dtype=np.float32).ravel())
-            p.update()
+            r.show(state)                      # positions, normals, colours, camera: one update()
             dr.eval()
             dr.sync_thread()
             t1 = time.perf_counter()
-            img = np.array(mi.render(r.scene, seed=f), dtype=np.float32)   # np.array waits for the kernel
+            img = r.render_frame([state], f, 64)   # 4 sample passes of 16 spp, averaged
             t2 = time.perf_counter()
             passes = split_channels(img)
             passes["id"] = r.pixel_ids()
@@ -79,7 +79,8 @@ def main() -> None:
         compiled_after_first, marks = 0, {}
         for f in range(1, 201):
             pos, col, nor, ft = frame_state(fs, f)
-            small.render_passes(pos, nor, col, seed=f, original=ft.keyframe)
+            state = ShownState(pos, nor, col, ft.keyframe, camera_at(orbit, f, 200))
+            small.render_passes([state], f, 1)
             hist = dr.kernel_history()
             if f > 1:
                 compiled_after_first += sum(1 for k in hist if "cache_hit" in k and not k["cache_hit"] and not k.get("cache_disk"))

@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("-o", "--output", metavar="MOVIE", default="preview.mp4", help="movie to write (.mp4)")
     pv.add_argument("--sheet", metavar="PNG", help="also write a contact sheet")
     pv.add_argument("--fps", type=float, default=24.0, help="frames per second (default 24)")
+    pv.add_argument("--display", choices=("srgb", "aces"), default="srgb",
+                    help="display transform: sRGB curve, or OpenColorIO's built-in ACES 2 view (default srgb)")
     d = sub.add_parser("demo", help="fit, morph and render a scene file end to end (the README's main job)")
     d.add_argument("scene", metavar="SCENE", nargs="?", default="scenes/paper_demo.toml", help="scene TOML")
     d.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
@@ -105,8 +107,8 @@ def main(argv=None) -> int:
             from render.preview import preview
             if not 0 < args.fps <= 240:
                 raise MorphInputError(f"--fps: {args.fps} is out of range (0..240]")
-            res = preview(args.frames, args.output, args.sheet, args.fps)
-            print(f"wrote {res['movie']} ({res['frames']} frames, H.264, BT.709)"
+            res = preview(args.frames, args.output, args.sheet, args.fps, args.display)
+            print(f"wrote {res['movie']} ({res['frames']} frames, H.264, BT.709, {args.display} display transform)"
                   + (f" and {res['sheet']}" if res["sheet"] else ""))
             return 0
         if args.command == "animate":

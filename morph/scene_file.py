@@ -12,13 +12,10 @@
     easing = "smoothstep"      # linear | smoothstep | ease_in | ease_out | ease_in_out | cubic_bezier
     bezier = [0.25, 0.1, 0.25, 1.0]
 
-    [render]
+    [render]                   # and [camera], [[light]], [ground], [material]: morph/render_settings.py
+    quality = "preview"
     width = 256
     height = 192
-    spp = 16
-    fov = 38.0                 # degrees
-    compression = "zip"        # zip | piz (lossless)
-    denoise = "layer"          # layer (denoised.R/G/B beside the beauty) | replace | off
 
     [[keyframe]]               # two or more, in order
     mesh = "$MORPH_ASSETS/khronos_duck/Duck.glb"    # environment variables are expanded
@@ -32,6 +29,7 @@ type or an out-of-range value is one line naming the file, the key and the probl
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 from dataclasses import dataclass, field
@@ -39,6 +37,7 @@ from pathlib import Path
 
 from . import config
 from .errors import MorphInputError
+from .render_settings import CameraSpec, GroundSpec, LightSpec, MaterialSpec, RenderSpec, apply_quality, ENVIRONMENT_LIGHTS
 from .settings import FitSettings
 from .timeline import EASINGS, Timeline
 
@@ -61,22 +60,14 @@ class TimelineSpec:
 
 
 @dataclass(frozen=True)
-class RenderSpec:
-    width: int = field(default=256, metadata={"doc": "image width", "range": (1, 16384)})
-    height: int = field(default=192, metadata={"doc": "image height", "range": (1, 16384)})
-    spp: int = field(default=16, metadata={"doc": "samples per pixel", "range": (1, 1 << 16)})
-    fov: float = field(default=38.0, metadata={"doc": "horizontal field of view, degrees", "range": (0.01, 170.0)})
-    compression: str = field(default="zip", metadata={"doc": "lossless EXR compression", "choices": ("zip", "piz")})
-    denoise: str = field(default="layer", metadata={
-        "doc": "Open Image Denoise: 'layer' adds denoised.R/G/B beside the beauty, 'replace' replaces it, 'off'",
-        "choices": ("off", "layer", "replace")})
-
-
-@dataclass(frozen=True)
 class SceneSpec:
     fit: dict = field(default_factory=dict, metadata={"doc": "[fit] table shared by all keyframes"})
     timeline: TimelineSpec = field(default_factory=TimelineSpec, metadata={"doc": "timing"})
     render: RenderSpec = field(default_factory=RenderSpec, metadata={"doc": "image settings"})
+    camera: CameraSpec = field(default_factory=CameraSpec, metadata={"doc": "camera and its animation"})
+    light: list[LightSpec] = field(default_factory=tuple, metadata={"doc": "lights (default: sky and key light)"})
+    ground: GroundSpec = field(default_factory=GroundSpec, metadata={"doc": "ground plane"})
+    material: MaterialSpec = field(default_factory=MaterialSpec, metadata={"doc": "surface material"})
     keyframe: list[KeyframeSpec] = field(default_factory=tuple, metadata={"doc": "two or more models"})
 
 
@@ -91,6 +82,10 @@ class Scene:
     fits: tuple
     timeline: Timeline
     render: RenderSpec
+    camera: CameraSpec = CameraSpec()
+    lights: tuple = ()
+    ground: GroundSpec = GroundSpec()
+    material: MaterialSpec = MaterialSpec()
 
 
 def _resolve(value: str, base: Path, where: str) -> Path:
@@ -103,8 +98,11 @@ def _resolve(value: str, base: Path, where: str) -> Path:
 
 def load_scene(path: str | Path) -> Scene:
     path = Path(path)
-    spec = config.parse(config.load_toml(path), SceneSpec, str(path))
     where = f"{path}"
+    table = config.load_toml(path)
+    if "render" in table:
+        table["render"] = apply_quality(table["render"], f"{where}: render")
+    spec = config.parse(table, SceneSpec, where)
     if len(spec.keyframe) < 2:
         raise MorphInputError(f"{where}: keyframe: a morph needs two or more keyframes, got {len(spec.keyframe)}")
     tl = spec.timeline
@@ -124,7 +122,24 @@ def load_scene(path: str | Path) -> Scene:
         textures.append(None if k.texture is None else _resolve(k.texture, path.parent, f"{kw}.texture"))
         yaws.append(k.yaw)
     timeline = Timeline(len(spec.keyframe), tl.frames_per_segment, tl.hold, tl.easing, tuple(tl.bezier))
-    return Scene(path, tuple(meshes), tuple(textures), tuple(yaws), tuple(fits), timeline, spec.render)
+    envs = [i for i, light in enumerate(spec.light) if light.type in ENVIRONMENT_LIGHTS]
+    if len(envs) > 1:
+        raise MorphInputError(f"{where}: light[{envs[1]}]: a scene takes one environment light (sunsky, envmap "
+                              f"or constant); light[{envs[0]}] is one already")
+    lights = []
+    for i, light in enumerate(spec.light):
+        if light.file is not None:
+            f = _resolve(light.file, path.parent, f"{where}: light[{i}].file")
+            if not f.is_file():
+                raise MorphInputError(f"{where}: light[{i}].file: {f}: no such file")
+            light = dataclasses.replace(light, file=str(f))
+        lights.append(light)
+    for i, k in enumerate(spec.camera.key):
+        if not 1 <= k.frame <= timeline.frame_count:
+            raise MorphInputError(f"{where}: camera.key[{i}].frame: {k.frame} is outside the timeline "
+                                  f"(1-{timeline.frame_count})")
+    return Scene(path, tuple(meshes), tuple(textures), tuple(yaws), tuple(fits), timeline, spec.render,
+                 spec.camera, tuple(lights), spec.ground, spec.material)
 
 
 def parse_frames(spec: str | None, timeline: Timeline) -> list[int]:

@@ -16,8 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from morph import backend
+from morph.errors import MorphInputError
+from morph.render_settings import CameraState, GroundSpec, MaterialSpec
 
-from .scene_dict import ground_matrix, key_light_matrix, morph_scene
+from .scene_dict import DEFAULT_LIGHTS, morph_scene, principled
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,24 +36,64 @@ class OriginalMesh:
     colors: np.ndarray | None = None
 
 
+#: most samples per pixel rendered in one call: the longest stretch a frame cannot be interrupted
+PASS_SPP = 16
+
+
+@dataclass(frozen=True, eq=False)
+class ShownState:
+    """What one (sub-)frame shows: lattice ``positions``, ``normals``, linear ``colors``, or the
+    ``original`` of keyframe k instead; and the camera (None: unchanged)."""
+
+    positions: np.ndarray | None
+    normals: np.ndarray | None
+    colors: np.ndarray | None
+    original: int | None = None
+    camera: CameraState | None = None
+
+
+def _transforms(mi, d):
+    """The scene dict with its ``("matrix", m)`` / ``("look_at", eye, target, up)`` tuples as transforms."""
+    if isinstance(d, dict):
+        return {k: _transforms(mi, v) for k, v in d.items()}
+    if isinstance(d, tuple) and d and d[0] == "matrix":
+        return mi.ScalarTransform4f(np.asarray(d[1], dtype=np.float64).tolist())
+    if isinstance(d, tuple) and d and d[0] == "look_at":
+        return mi.ScalarTransform4f().look_at(*[mi.ScalarPoint3f(*v) for v in d[1:3]], mi.ScalarVector3f(*d[3]))
+    return d
+
+
 def _flat(a, dtype=np.float32):
     return np.ascontiguousarray(a, dtype=dtype).ravel()
+
+
+def check_environment_maps(lights) -> None:
+    """One clear error if an environment map cannot be read (checked before any fitting)."""
+    mi, _ = backend.load()
+    for light in lights or ():
+        if light.type == "envmap":
+            try:
+                mi.Bitmap(light.file)
+            except Exception as exc:  # Mitsuba raises RuntimeError with its own log line
+                raise MorphInputError(f"{light.file}: cannot read the environment map "
+                                      f"({str(exc).strip().splitlines()[-1]})") from None
 
 
 class MorphRenderer:
     """Renders one morphing mesh of fixed topology (``faces``) frame after frame, and the originals."""
 
     def __init__(self, faces: np.ndarray, n_vertices: int, camera: dict, ground_y: float,
-                 originals: list[OriginalMesh] | tuple = ()):
+                 originals: list[OriginalMesh] | tuple = (), lights=DEFAULT_LIGHTS, ground: GroundSpec = GroundSpec(),
+                 material: MaterialSpec = MaterialSpec(), max_depth: int = 6):
         mi, dr = backend.load()
         self.mi, self.dr = mi, dr
         self.eye, self.target = np.array(camera["to_world"][1]), np.array(camera["to_world"][2])
         self.size = (camera["film"]["width"], camera["film"]["height"])
+        self.thinlens = camera["type"] == "thinlens"
+        self.material = material
         self._pixel_uv = None
-        d = morph_scene(camera, ground_y)
-        d["sensor"]["to_world"] = mi.ScalarTransform4f().look_at(*[mi.ScalarPoint3f(*v) for v in camera["to_world"][1:]])
-        d["key"]["to_world"] = mi.ScalarTransform4f(key_light_matrix().tolist())
-        d["ground"]["to_world"] = mi.ScalarTransform4f(ground_matrix(d["ground"]["to_world"][1]).tolist())
+        check_environment_maps(lights)
+        d = _transforms(mi, morph_scene(camera, ground_y, lights, ground, max_depth))
         d["morph"] = self._mesh("morph", faces, n_vertices, None, vertex_color=True)
         self.originals = list(originals)
         for i, o in enumerate(self.originals):
@@ -60,9 +102,21 @@ class MorphRenderer:
         self.scene = mi.load_dict(d, optimize=False)
         self.params = mi.traverse(self.scene)
         self.shown = None
+        self._state = None
         for i, o in enumerate(self.originals):      # all originals start hidden
             self._place(f"original{i}", None, o)
         self.params.update()
+
+    def set_camera(self, cam: CameraState) -> None:
+        """Move the camera (applied with the next frame's single ``update()``)."""
+        mi = self.mi
+        self._state = None
+        self.params["sensor.to_world"] = mi.ScalarTransform4f().look_at(
+            mi.ScalarPoint3f(*cam.eye), mi.ScalarPoint3f(*cam.target), mi.ScalarVector3f(*cam.up))
+        self.params["sensor.x_fov"] = float(cam.fov)
+        if self.thinlens:
+            self.params["sensor.focus_distance"] = float(cam.focus_distance)
+        self.eye, self.target = np.asarray(cam.eye, float), np.asarray(cam.target, float)
 
     def _mesh(self, name, faces, n_vertices, original, vertex_color):
         mi = self.mi
@@ -75,7 +129,7 @@ class MorphRenderer:
             linear = np.ascontiguousarray(SRGB8_TO_LINEAR[original.texture], dtype=np.float32)
             base = {"type": "bitmap", "bitmap": mi.Bitmap(linear), "raw": True,
                     "filter_type": "bilinear", "wrap_mode": "repeat"}
-        props["bsdf"] = mi.load_dict({"type": "principled", "roughness": 0.45, "specular": 0.4, "base_color": base})
+        props["bsdf"] = mi.load_dict(principled(base, self.material))
         has_uv = original is not None and original.texture is not None
         mesh = mi.Mesh(name, n_vertices, len(faces), has_vertex_normals=True, has_vertex_texcoords=has_uv, props=props)
         params = mi.traverse(mesh)
@@ -105,35 +159,68 @@ class MorphRenderer:
             if original is not None:
                 self.params[f"{name}.vertex_normals"] = mi.Float(_flat(original.normals))
 
-    def render(self, positions: np.ndarray, normals: np.ndarray, colors: np.ndarray, seed: int = 0,
-               original: int | None = None, spp: int = 0) -> np.ndarray:
-        """Linear ``(h, w, 13)`` float32 of one frame (RGBA, then the AOVs of
-        :data:`render.scene_dict.AOVS`): the lattice state given, or with ``original = k`` the original
-        model of keyframe ``k`` instead."""
+    def show(self, state: "ShownState") -> None:
+        """Put ``state`` in the scene: one ``update()`` (the BVH is rebuilt only if positions changed)."""
+        if state is self._state:           # already in the scene
+            return
         mi = self.mi
         p = self.params
-        if original is None:
-            p["morph.vertex_positions"] = mi.Float(_flat(positions))
-            p["morph.vertex_normals"] = mi.Float(_flat(normals))
-            p["morph.vertex_color"] = mi.Float(_flat(np.clip(colors, 0, 1)))
+        if state.camera is not None:
+            self.set_camera(state.camera)
+        if state.original is None:
+            p["morph.vertex_positions"] = mi.Float(_flat(state.positions))
+            p["morph.vertex_normals"] = mi.Float(_flat(state.normals))
+            p["morph.vertex_color"] = mi.Float(_flat(np.clip(state.colors, 0, 1)))
         elif self.shown is None:
             self._place("morph", None)
-        if original != self.shown:
+        if state.original != self.shown:
             if self.shown is not None:
                 self._place(f"original{self.shown}", None)
-            if original is not None:
-                o = self.originals[original]
-                self._place(f"original{original}", o.vertices, o)
-            self.shown = original
+            if state.original is not None:
+                o = self.originals[state.original]
+                self._place(f"original{state.original}", o.vertices, o)
+            self.shown = state.original
         p.update()
-        img = mi.render(self.scene, seed=seed, spp=spp)   # spp = 0: the sensor's sample count
+        self._state = state
+
+    def render(self, positions: np.ndarray, normals: np.ndarray, colors: np.ndarray, seed: int = 0,
+               original: int | None = None, spp: int = 0) -> np.ndarray:
+        """Linear ``(h, w, 13)`` float32 of one frame in one sample pass (RGBA, then the AOVs of
+        :data:`render.scene_dict.AOVS`): the lattice state given, or with ``original = k`` the original
+        model of keyframe ``k`` instead."""
+        self.show(ShownState(positions, normals, colors, original))
+        img = self.mi.render(self.scene, seed=seed, spp=spp)   # spp = 0: the sensor's sample count
         return np.array(img, dtype=np.float32)
 
-    def render_passes(self, positions, normals, colors, seed: int = 0, original: int | None = None) -> dict:
-        """Beauty and AOVs of one frame (:mod:`render.passes`), with exact ids and camera depth."""
+    def render_frame(self, states: list, seed: int, spp: int, stop=None) -> np.ndarray:
+        """One frame as sample passes: ``spp`` samples split evenly over the sub-frame ``states`` (one
+        state: no motion blur), each sub-frame's share in passes of at most :data:`PASS_SPP` samples
+        with seeds of their own (``seed * 4096 + pass``); the passes are averaged, weighted by their
+        samples. ``stop()`` is called between passes (a farm's SIGTERM lands there). The split depends
+        only on ``spp`` and the sub-frame count, so the pixels depend only on the frame and the settings."""
+        k = len(states)
+        acc, j = None, 0
+        for i, state in enumerate(states):
+            n = spp // k + (i < spp % k)
+            self.show(state)
+            while n > 0:
+                chunk = min(n, PASS_SPP)
+                if stop is not None:
+                    stop()
+                img = np.array(self.mi.render(self.scene, seed=seed * 4096 + j, spp=chunk), dtype=np.float64)
+                acc = img * chunk if acc is None else acc + img * chunk
+                n -= chunk
+                j += 1
+        return (acc / spp).astype(np.float32)
+
+    def render_passes(self, states: list, seed: int, spp: int, centre: "ShownState | None" = None, stop=None) -> dict:
+        """Beauty and AOVs of one frame (:mod:`render.passes`), with exact ids and camera depth taken at
+        ``centre`` (the shutter's middle; default: the first state)."""
         from .passes import camera_depth, split_channels
 
-        passes = split_channels(self.render(positions, normals, colors, seed, original))
+        passes = split_channels(self.render_frame(states, seed, spp, stop))
+        if centre is not None and (len(states) > 1 or centre is not states[0]):
+            self.show(centre)
         passes["id"] = self.pixel_ids()
         passes["Z"] = camera_depth(passes["position"], passes["id"], self.eye, self.target)
         return passes

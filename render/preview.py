@@ -1,8 +1,14 @@
 """Previews of a rendered sequence: an H.264 movie and a contact sheet, through a display transform.
 
-Display transform (``srgb``, the only one so far): the linear Rec.709 beauty of each EXR is clipped to
-[0, 1] and encoded with the sRGB transfer curve (IEC 61966-2-1), 8 bits. It is applied to previews
-only; EXRs are never display-referred. The movie is H.264, yuv420p, tagged BT.709 (primaries, transfer
+Display transforms (``--display``), applied to previews only; EXRs are never display-referred:
+
+* ``srgb`` (default): the linear Rec.709 image is clipped to [0, 1] and encoded with the sRGB transfer
+  curve (IEC 61966-2-1), 8 bits;
+* ``aces``: OpenColorIO's built-in studio config (``ocio://studio-config-latest``, ACES 2 in
+  OpenColorIO 2.6): from ``Linear Rec.709 (sRGB)`` to the ``sRGB - Display`` display through the
+  ``ACES 2.0 - SDR 100 nits (Rec.709)`` view (a filmic tone scale: highlights roll off instead of clipping).
+
+The picture shown is the denoised layer (``denoised.R/G/B``) when the frame has one, else the beauty. The movie is H.264, yuv420p, tagged BT.709 (primaries, transfer
 and matrix), made with the FFmpeg binary that ships in the ``imageio-ffmpeg`` wheel.
 """
 
@@ -30,17 +36,43 @@ def sequence_files(pattern: str) -> list[Path]:
     return [Path(f) for f in files]
 
 
-def display_frames(files: list[Path]) -> list[np.ndarray]:
+DISPLAYS = ("srgb", "aces")
+OCIO_CONFIG = "ocio://studio-config-latest"
+OCIO_SOURCE, OCIO_DISPLAY, OCIO_VIEW = "Linear Rec.709 (sRGB)", "sRGB - Display", "ACES 2.0 - SDR 100 nits (Rec.709)"
+_ocio_processor = None
+
+
+def display_transform(rgb: np.ndarray, display: str = "srgb") -> np.ndarray:
+    """Linear Rec.709 ``(h, w, 3)`` -> 8-bit display values through the named transform."""
+    global _ocio_processor
+    rgb = np.nan_to_num(np.asarray(rgb, dtype=np.float32))
+    if display == "srgb":
+        return linear_to_srgb8(rgb)
+    if display != "aces":
+        raise MorphInputError(f"--display: {display!r} is not one of {', '.join(DISPLAYS)}")
+    if _ocio_processor is None:
+        import PyOpenColorIO as ocio
+        config = ocio.Config.CreateFromFile(OCIO_CONFIG)
+        t = ocio.DisplayViewTransform(src=OCIO_SOURCE, display=OCIO_DISPLAY, view=OCIO_VIEW)
+        _ocio_processor = config.getProcessor(t).getDefaultCPUProcessor()
+    out = np.ascontiguousarray(np.maximum(rgb, 0.0))
+    _ocio_processor.applyRGB(out)
+    return (np.clip(out, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def display_frames(files: list[Path], display: str = "srgb") -> list[np.ndarray]:
     import OpenEXR
 
     out = []
     for f in files:
         try:
-            with OpenEXR.File(str(f)) as exr:
-                rgb = exr.channels()["RGBA"].pixels[..., :3].astype(np.float32)
+            with OpenEXR.File(str(f), separate_channels=True) as exr:
+                ch = exr.channels()
+                names = ("denoised.R", "denoised.G", "denoised.B") if "denoised.R" in ch else ("R", "G", "B")
+                rgb = np.stack([ch[n].pixels for n in names], axis=-1).astype(np.float32)
         except Exception as exc:  # a damaged file: name it
             raise MorphInputError(f"{f}: not a readable OpenEXR beauty frame ({exc})") from exc
-        out.append(linear_to_srgb8(np.nan_to_num(rgb)))
+        out.append(display_transform(rgb, display))
     return out
 
 
@@ -65,7 +97,8 @@ def write_movie(path: Path, frames: list[np.ndarray], fps: float) -> None:
     atomic_write(path, write)
 
 
-def preview(pattern: str, movie: str | Path, sheet: str | Path | None = None, fps: float = 24.0) -> dict:
+def preview(pattern: str, movie: str | Path, sheet: str | Path | None = None, fps: float = 24.0,
+            display: str = "srgb") -> dict:
     from PIL import Image
 
     from .sequence import contact_sheet
@@ -75,7 +108,9 @@ def preview(pattern: str, movie: str | Path, sheet: str | Path | None = None, fp
         raise MorphInputError(f"-o {movie}: the movie is written as H.264 in an .mp4 file")
     if sheet is not None:
         sheet = check_writable(sheet, "contact sheet")
-    frames = display_frames(sequence_files(pattern))
+    if display not in DISPLAYS:
+        raise MorphInputError(f"--display: {display!r} is not one of {', '.join(DISPLAYS)}")
+    frames = display_frames(sequence_files(pattern), display)
     write_movie(movie, frames, fps)
     if sheet is not None:
         atomic_write(sheet, lambda tmp: Image.fromarray(contact_sheet(frames)).save(tmp, format="PNG"))

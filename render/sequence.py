@@ -80,17 +80,19 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     from PIL import Image
 
     from morph import backend
-    from morph.animate import fit_scene, frame_state, write_gltf
+    from morph.animate import fit_scene, write_gltf
     from morph.atomic import atomic_write, check_writable
     from morph.scene_file import load_scene, parse_frames
 
     from .denoise import denoise
-    from .mitsuba_scene import MorphRenderer
+    from .mitsuba_scene import MorphRenderer, ShownState, check_environment_maps
     from .passes import write_frame_exr
-    from .scene_dict import look_at_camera
+    from .scene_dict import scene_camera
+    from .shots import centre_state, check_camera_outside, frame_states
 
     check_pattern(pattern)
     scene = load_scene(scene_path)
+    check_environment_maps(scene.lights)
     frames = parse_frames(frames_spec, scene.timeline)
     check_writable(frame_path(pattern, frames[0]), "frames")
     if extras_dir is not None:
@@ -98,21 +100,27 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     t0 = time.perf_counter()
     fs = fit_scene(scene, None if extras_dir is None else extras_dir / "keyframes")
     r = scene.render
-    eye, target = (0.0, 0.25, 1.5), (0.0, -0.02, 0.0)
-    camera = look_at_camera(eye, target, fov=r.fov, width=r.width, height=r.height, spp=r.spp)
-    ground = min(float(k.local[:, 1].min()) for k in fs.keys)
     originals = [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)]
-    renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals)
+    check_camera_outside(fs, frames, originals)
+    first, _ = centre_state(fs, frames[0])
+    camera = scene_camera(scene.camera, first.camera, r.width, r.height, r.spp)
+    ground = min(float(k.local[:, 1].min()) for k in fs.keys)
+    renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals, scene.lights,
+                             scene.ground, scene.material, r.max_depth)
     fingerprint = scene_hash(scene)
-    settings = {"width": r.width, "height": r.height, "spp": r.spp, "fov": r.fov, "integrator": "path",
-                "max_depth": 6, "filter": "box", "compression": r.compression, "denoise": r.denoise}
+    settings = {"width": r.width, "height": r.height, "spp": r.spp, "quality": r.quality, "integrator": "path",
+                "max_depth": r.max_depth, "filter": "box", "compression": r.compression, "denoise": r.denoise,
+                "shutter": r.shutter, "subframes": r.subframes if r.shutter > 0 else 1,
+                "camera": scene.camera.model, "lights": [light.type for light in scene.lights] or ["default"],
+                "material": scene.material.params()}
     software = backend.versions()
     ids = ",".join(f"{k}={v}" for k, v in renderer.id_names().items())
     previews, frame_times, jumps = [], [], {}
     for n, f in enumerate(frames, 1):
-        pos, col, nor, ft = frame_state(fs, f)
+        states, centre, ft = frame_states(fs, f)
+        pos, nor, col = centre.positions, centre.normals, centre.colors
         tf = time.perf_counter()
-        passes = renderer.render_passes(pos, nor, col, seed=f, original=ft.keyframe)
+        passes = renderer.render_passes(states, f, r.spp, centre)
         if r.denoise != "off":
             clean = denoise(passes["rgba"][..., :3], passes["albedo"], passes["normal"])
             if r.denoise == "replace":
@@ -123,7 +131,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
         frame_times.append(seconds)
         if extras_dir is not None and ft.keyframe is not None and ft.keyframe not in jumps:
             # the jump the swap causes: the same frame with the approximation instead, same seed
-            approx = renderer.render(pos, nor, col, seed=f)
+            approx = renderer.render_frame([ShownState(pos, nor, col, None, centre.camera)], f, r.spp)
             diff = np.abs(approx[..., :3] - passes["rgba"][..., :3]).max(axis=2)
             jumps[ft.keyframe] = {"frame": f, "mean_abs_rgb": float(diff.mean()),
                                   "pixels_over_0.05": float((diff > 0.05).mean()),
@@ -135,7 +143,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
         path = frame_path(pattern, f)
         write_frame_exr(path, passes, header, r.compression)
         if extras_dir is not None:
-            srgb = linear_to_srgb8(passes["rgba"][..., :3])
+            srgb = linear_to_srgb8(passes.get("denoised", passes["rgba"][..., :3]))   # the preview shows the denoised picture
             atomic_write(path.with_suffix(".png"), lambda tmp: Image.fromarray(srgb).save(tmp, format="PNG"))
             previews.append(srgb)
         _progress(f"[render] frame {f} ({n}/{len(frames)}, {100 * n // len(frames)}%) {seconds:.2f} s -> {path}")

@@ -94,3 +94,21 @@ def test_bad_scene_file_names_the_key(tmp_path, assets):
                        capture_output=True, text=True, env=dict(os.environ, MORPH_ASSETS=str(assets)))
     assert r.returncode == 2 and "two or more keyframes" in r.stderr
     assert not (tmp_path / "o" / "frames").exists() or not list((tmp_path / "o" / "frames").iterdir())
+
+
+def test_every_example_scene_renders(tmp_path, assets):
+    """Each scene in scenes/ besides the demo (run whole above): two frames render, as its header says."""
+    import OpenEXR
+
+    scenes = sorted(p for p in (REPO / "scenes").glob("*.toml") if p.name != "paper_demo.toml")
+    assert scenes
+    for scene in scenes:
+        out = tmp_path / scene.stem / "f.####.exr"
+        r = subprocess.run([sys.executable, "-m", "morph.cli", "render", str(scene), "--frames", "1,12",
+                            "-o", str(out)], capture_output=True, text=True, timeout=600,
+                           env=dict(os.environ, MORPH_ASSETS=str(assets)))
+        assert r.returncode == 0, (scene.name, r.stderr)
+        for f in ("0001", "0012"):
+            with OpenEXR.File(str(out.parent / f"f.{f}.exr")) as exr:
+                rgb = exr.channels()["RGBA"].pixels[..., :3].astype(np.float32)
+            assert np.isfinite(rgb).all() and rgb.std() > 0.01, (scene.name, f)

@@ -86,30 +86,56 @@ def test_same_frame_same_pixels(tmp_path, assets, morph_cli):
             assert np.array_equal(chan.pixels, b.channels()[name].pixels, equal_nan=True), name
 
 
-@pytest.mark.parametrize("change,output,message", [
-    ("", "out/frame.exr", "needs a run of '#'"),
-    ("", "out/frame.####.png", "must end in .exr"),
-    ("width = 40", "out/f.####.exr", "render.width: 0 is out of range"),
-    ("spp = 4", "out/f.####.exr", "render.fov: 0.0 is out of range"),
-    ("BLOCKER", "blocker/f.####.exr", "blocker"),
-    ("TEXTURE", "out/f.####.exr", "missing.png: texture file does not exist"),
-])
-def test_render_bad_input(tmp_path, assets, morph_cli, change, output, message):
-    text = SCENE.format(compression="zip")
-    if change == "width = 40":
-        text = text.replace("width = 40", "width = 0")
-    elif change == "spp = 4":
-        text = text.replace("spp = 4", "spp = 4\nfov = 0.0")
-    elif change == "BLOCKER":
-        (tmp_path / "blocker").write_text("a file, not a folder")
-    elif change == "TEXTURE":
-        text = text.replace('penguin_control_mesh.obj"', 'penguin_control_mesh.obj"\ntexture = "missing.png"')
+def _blocker(text, tmp):
+    (tmp / "blocker").write_text("a file, not a folder")
+    return text
+
+
+def _bad_envmap(text, tmp):
+    (tmp / "broken.exr").write_bytes(b"not an image at all")
+    return text + '\n[[light]]\ntype = "envmap"\nfile = "broken.exr"\n'
+
+
+PENGUIN = 'penguin_control_mesh.obj"'
+BAD_INPUT = [
+    (lambda t, _: t, "out/frame.exr", "needs a run of '#'"),
+    (lambda t, _: t, "out/frame.####.png", "must end in .exr"),
+    (lambda t, _: t.replace("width = 40", "width = 0"), "out/f.####.exr", "render.width: 0 is out of range"),
+    (lambda t, _: t + "\n[camera]\nfov = 0.0\n", "out/f.####.exr", "camera.fov: 0.0 is out of range"),
+    (_blocker, "blocker/f.####.exr", "blocker"),
+    (lambda t, _: t.replace(PENGUIN, PENGUIN + '\ntexture = "missing.png"'), "out/f.####.exr",
+     "missing.png: texture file does not exist"),
+    (lambda t, _: t + '\n[[light]]\ntype = "envmap"\nfile = "studio.exr"\n', "out/f.####.exr",
+     "light[0].file:"),
+    (_bad_envmap, "out/f.####.exr", "broken.exr: cannot read the environment map"),
+    (lambda t, _: t + '\n[[light]]\ntype = "envmap"\nfile = "sky.png"\n', "out/f.####.exr",
+     "light[0].file: sky.png: environment maps must be .exr or .hdr"),
+    (lambda t, _: t + '\n[[light]]\ntype = "sunsky"\n[[light]]\ntype = "constant"\n', "out/f.####.exr",
+     "light[1]: a scene takes one environment light"),
+    (lambda t, _: t + '\n[[light]]\ntype = "constant"\nsize = 2.0\n', "out/f.####.exr",
+     "light[0].size: not a setting of a 'constant' light"),
+    (lambda t, _: t + "\n[camera]\neye = [0.0, 0.0, 0.0]\ntarget = [0.0, 0.0, -1.0]\n", "out/f.####.exr",
+     "the camera [0.0, 0.0, 0.0] is inside"),
+    (lambda t, _: t + "\n[camera]\n[[camera.key]]\nframe = 99\n", "out/f.####.exr",
+     "camera.key[0].frame: 99.0 is outside the timeline"),
+    (lambda t, _: t.replace("spp = 4", 'spp = 4\nquality = "draft"'), "out/f.####.exr",
+     "render.quality: 'draft' is not one of"),
+    (lambda t, _: t.replace("spp = 4", "spp = 4\nshutter = 0.5\nsubframes = 8"), "out/f.####.exr",
+     "render.subframes: 8 sub-frames need at least as many samples"),
+]
+
+
+@pytest.mark.parametrize("edit,output,message", BAD_INPUT)
+def test_render_bad_input(tmp_path, assets, morph_cli, edit, output, message):
     scene = tmp_path / "scene.toml"
-    scene.write_text(text)
+    scene.write_text(edit(SCENE.format(compression="zip"), tmp_path))
     r = morph_cli("render", scene, "-o", tmp_path / output, env={"MORPH_ASSETS": str(assets)})
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and message in lines[0], r.stderr
+    errors = [line for line in lines if line.startswith("morph: error:")]
+    # one error line, the last; before it at most the fit's progress lines (the camera check needs the fit)
+    assert len(errors) == 1 and lines[-1] == errors[0] and message in errors[0], r.stderr
+    assert all(line.startswith("[fit ") for line in lines[:-1]) and "Traceback" not in r.stderr
     assert not list((tmp_path / "out").glob("*.exr")) if (tmp_path / "out").exists() else True
 
 
@@ -130,3 +156,68 @@ def test_preview_movie_and_sheet(tmp_path, assets, morph_cli):
     assert sheet.shape == (30 + 8, 6 * 44 + 4, 3)
     bad = morph_cli("preview", tmp_path / "nothing.####.exr", "-o", tmp_path / "n.mp4")
     assert bad.returncode == 2 and "no frames match" in bad.stderr and not (tmp_path / "n.mp4").exists()
+
+
+LOOK = """
+[camera]
+model = "thinlens"
+aperture_radius = 0.02
+orbit = 120.0
+[[camera.key]]
+frame = 1
+fov = 32.0
+[[camera.key]]
+frame = 4
+fov = 44.0
+[[light]]
+type = "envmap"
+file = "sky.exr"
+intensity = 1.0
+[[light]]
+type = "area"
+position = [1.5, 2.0, 1.0]
+intensity = 4.0
+[material]
+preset = "clay"
+"""
+
+
+def _channels(path):
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        return {k: v.pixels for k, v in f.channels().items()}, dict(f.header())
+
+
+def test_camera_lights_material_motion_blur(tmp_path, assets, morph_cli):
+    """Thin lens, animated field of view and a turntable orbit, an environment map and an area light,
+    a material preset, motion blur: all in the one scene; frames are the same in any chunking."""
+    sky = np.ones((16, 32, 3), np.float32) * np.array([0.2, 0.4, 0.8], np.float32)
+    OpenEXR.File({"compression": OpenEXR.ZIP_COMPRESSION}, {"RGB": sky}).write(str(tmp_path / "sky.exr"))
+    base = SCENE.format(compression="zip").replace("[render]", "[render]\nshutter = 0.5\nsubframes = 4", 1)
+    scene = tmp_path / "scene.toml"
+    scene.write_text(base + LOOK)
+    still = tmp_path / "still.toml"
+    still.write_text(SCENE.format(compression="zip") + LOOK)
+    env = {"MORPH_ASSETS": str(assets)}
+    for name, s, frames in (("a", scene, "2-3"), ("b", scene, "3"), ("still", still, "3")):
+        r = morph_cli("render", s, "--frames", frames, "-o", tmp_path / name / "f.####.exr", env=env)
+        assert r.returncode == 0, r.stderr
+    a, header = _channels(tmp_path / "a" / "f.0003.exr")
+    b, _ = _channels(tmp_path / "b" / "f.0003.exr")
+    s, _ = _channels(tmp_path / "still" / "f.0003.exr")
+    for name in a:                                   # frame 3 alone and as part of 2-3: the same pixels
+        assert np.array_equal(a[name], b[name], equal_nan=True), name
+    settings = json.loads(header["morph:render"])
+    assert settings["shutter"] == 0.5 and settings["subframes"] == 4 and settings["camera"] == "thinlens"
+    assert settings["lights"] == ["envmap", "area"] and settings["material"]["roughness"] == 0.8
+    rgb = np.stack([a["R"], a["G"], a["B"]], -1).astype(np.float32)
+    assert np.isfinite(rgb).all() and rgb.std() > 0.005
+    # the background (id 0) is the environment map, seen directly
+    sky_px = rgb[a["id"] == 0]
+    assert len(sky_px) > 20 and np.allclose(np.median(sky_px, axis=0), [0.2, 0.4, 0.8], atol=0.01)
+    # the motion-blurred frame differs from the still one where the model is, not in the sky
+    still_rgb = np.stack([s["R"], s["G"], s["B"]], -1).astype(np.float32)
+    model = a["id"] == float([k for k, v in (kv.split("=") for kv in header["morph:ids"].split(",")) if v == "morph"][0])
+    assert np.abs(rgb - still_rgb)[model].mean() > 0.002
+    # the orbit and the field of view animate: frames 2 and 3 see the model at different places
+    a2, _ = _channels(tmp_path / "a" / "f.0002.exr")
+    assert (a2["id"] != a["id"]).mean() > 0.01

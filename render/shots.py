@@ -1,0 +1,88 @@
+"""What each frame of a sequence shows: the morph state and the camera at the frame, or at each
+sub-frame of the shutter for motion blur; and the checks that a shot can be rendered at all.
+
+Motion blur (Mitsuba 3.9 has none built in): ``[render] shutter`` is the open shutter as a fraction of
+the frame interval, centred on the frame; ``subframes`` evenly spaced times in it are rendered with the
+frame's samples split between them and distinct seeds, and averaged (:meth:`MorphRenderer.render_frame`).
+Between two frames the lattice moves linearly (as with per-frame vertex motion in other renderers);
+the camera follows its own keys and orbit at the exact sub-frame time. A frame that shows an original
+model (keyframes, holds) keeps it still through the shutter; only the camera moves.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from morph.animate import FittedScene, frame_state
+from morph.errors import MorphInputError
+from morph.render_settings import camera_at
+from morph.winding import winding_number
+
+from .mitsuba_scene import ShownState
+
+
+def subframe_times(frame: int, shutter: float, subframes: int) -> list[float]:
+    if shutter <= 0 or subframes <= 1:
+        return [float(frame)]
+    return [frame + shutter * ((k + 0.5) / subframes - 0.5) for k in range(subframes)]
+
+
+def _lattice_at(fs: FittedScene, t: float):
+    """Lattice positions, normals, colours at fractional frame ``t`` (linear between frames)."""
+    n = fs.scene.timeline.frame_count
+    t = min(max(t, 1.0), float(n))
+    f0 = int(math.floor(t))
+    a = t - f0
+    p0, c0, n0, _ = frame_state(fs, f0)
+    if a == 0.0 or f0 >= n:
+        return p0, n0, c0
+    p1, c1, n1, _ = frame_state(fs, f0 + 1)
+    nor = (1 - a) * n0 + a * n1
+    nor /= np.maximum(np.linalg.norm(nor, axis=1, keepdims=True), 1e-12)
+    return (1 - a) * p0 + a * p1, nor, (1 - a) * c0 + a * c1
+
+
+def centre_state(fs: FittedScene, frame: int):
+    pos, col, nor, ft = frame_state(fs, frame)
+    return ShownState(pos, nor, col, ft.keyframe, camera_at(fs.scene.camera, frame, fs.scene.timeline.frame_count)), ft
+
+
+def frame_states(fs: FittedScene, frame: int):
+    """``(states, centre, frame_time)``: the sub-frame states to render and the state at the shutter's
+    centre (for ids and depth)."""
+    scene = fs.scene
+    n = scene.timeline.frame_count
+    centre, ft = centre_state(fs, frame)
+    pos, nor, col = centre.positions, centre.normals, centre.colors
+    times = subframe_times(frame, scene.render.shutter, scene.render.subframes)
+    if len(times) == 1:
+        return [centre], centre, ft
+    states = []
+    for t in times:
+        cam = camera_at(scene.camera, t, n)
+        if ft.keyframe is not None:
+            states.append(ShownState(pos, nor, col, ft.keyframe, cam))
+        else:
+            p, nn, c = _lattice_at(fs, t)
+            states.append(ShownState(p, nn, c, None, cam))
+    return states, centre, ft
+
+
+def check_camera_outside(fs: FittedScene, frames: list[int], originals) -> None:
+    """One clear error (before any frame is written) if the camera is inside the shown model at any
+    requested frame (at the shutter's centre): the winding number of the eye about the lattice, or about
+    the original model on frames that show one, is above one half."""
+    for f in frames:
+        s, _ = centre_state(fs, f)
+        if s.original is not None:
+            o = originals[s.original]
+            w = abs(winding_number(s.camera.eye, o.vertices, o.faces))
+        else:
+            w = abs(winding_number(s.camera.eye, s.positions, fs.faces))
+        if w > 0.5:
+            shown = f"keyframe {s.original} ({fs.scene.meshes[s.original].name})" if s.original is not None \
+                else "the morphing model"
+            raise MorphInputError(f"{fs.scene.path}: camera: at frame {f} the camera "
+                                  f"{np.round(s.camera.eye, 3).tolist()} is inside {shown}")
