@@ -89,7 +89,7 @@ def write_gltf(path: Path, fs: FittedScene, fps: float = 24.0) -> Path:
     base: Keyframe = fs.keys[0]
     targets = [{"POSITION": k.local - base.local, "NORMAL": k.normals - base.normals} for k in fs.keys[1:]]
     tl = fs.scene.timeline
-    frames = np.arange(1, tl.frame_count + 1)
+    frames = np.arange(tl.start, tl.last + 1)
     weights = np.zeros((len(frames), len(targets)))
     for i, f in enumerate(frames):
         ft = tl.at(int(f))
@@ -101,7 +101,7 @@ def write_gltf(path: Path, fs: FittedScene, fps: float = 24.0) -> Path:
     b = GlbBuilder()
     node = b.add_mesh("morph", base.local, fs.faces, base.normals, base.colors, None, targets=targets,
                       weights=weights[0], extras={"targetNames": [f"keyframe_{i}" for i in range(1, len(fs.keys))]})
-    b.add_weights_animation(node, (frames - 1) / fps, weights)
+    b.add_weights_animation(node, (frames - tl.start) / fps, weights)
     return atomic_write(path, b.write)
 
 

@@ -26,6 +26,14 @@ def _positive_int(flag):
     return parse
 
 
+def _frame_args(p) -> None:
+    p.add_argument("--frames", metavar="SPEC", help="frames: 7, 1-100, 1-100x5, 1-9:2 (step), 1-3,7,10-20, 10-1 "
+                                                   "(see morph/frames.py; default: all)")
+    p.add_argument("--start", type=_positive_int("--start"), help="first frame (with --end/--step, instead of --frames)")
+    p.add_argument("--end", type=_positive_int("--end"), help="last frame")
+    p.add_argument("--step", type=_positive_int("--step"), help="every Nth frame")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="morph", description="Morph 3D models with the oval-spherical lattice method.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -44,13 +52,29 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-q", "--quiet", action="store_true", help="no summary on the terminal")
     a = sub.add_parser("animate", help="fit the keyframes of a scene and write per-frame meshes and a glTF")
     a.add_argument("scene", metavar="SCENE", help="scene TOML (format: morph/scene_file.py)")
-    a.add_argument("--frames", metavar="SPEC", help="frames to write: N, A-B or a comma list (default: all)")
+    _frame_args(a)
     a.add_argument("-o", "--output", metavar="DIR", default="out/animate", help="output folder")
     r = sub.add_parser("render", help="render a scene's frames to multi-channel OpenEXR files")
     r.add_argument("scene", metavar="SCENE", help="scene TOML (format: morph/scene_file.py)")
-    r.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
+    _frame_args(r)
     r.add_argument("-o", "--output", metavar="PATTERN", default="out/render/morph.####.exr",
-                   help="frame file pattern; the run of # is the frame number (default out/render/morph.####.exr)")
+                   help="frame file pattern: a run of # (or %%04d, $F4) is the frame number "
+                        "(default out/render/morph.####.exr)")
+    r.add_argument("--overwrite", action="store_true", help="render frames that are already complete for this job")
+    r.add_argument("--progress", choices=("plain", "deadline", "openjd", "alfred"), default="plain",
+                   help="progress lines for the farm manager (default plain)")
+    r.add_argument("--log-dir", metavar="DIR", help="per-frame JSON logs (default .morph/logs beside the frames)")
+    r.add_argument("--scheduler", metavar="ADDRESS", help="send frame chunks to this Dask scheduler (tcp://HOST:PORT)")
+    r.add_argument("--chunk", type=_positive_int("--chunk"), default=4, help="frames per Dask task (default 4)")
+    fa = sub.add_parser("farm", help="job templates for farm managers")
+    fsub = fa.add_subparsers(dest="farm_command", metavar="KIND", parser_class=_Parser)
+    oj = fsub.add_parser("openjd", help="an Open Job Description job bundle (Deadline Cloud, openjd run)")
+    oj.add_argument("scene", metavar="SCENE", help="scene TOML")
+    oj.add_argument("-o", "--output", metavar="JOBDIR", required=True, help="job bundle folder to write")
+    oj.add_argument("--frames", metavar="SPEC", help="frame range in OpenJD syntax (default: the timeline)")
+    oj.add_argument("--chunk", type=_positive_int("--chunk"), default=8, help="frames per task (default 8, at most 150)")
+    oj.add_argument("--output-root", metavar="DIR", help="where the job writes frames and previews "
+                                                          "(default: out/<scene name> beside the job bundle)")
     pv = sub.add_parser("preview", help="H.264 movie and contact sheet of rendered frames (sRGB display transform)")
     pv.add_argument("frames", metavar="PATTERN", help="rendered frames, e.g. out/render/morph.####.exr")
     pv.add_argument("-o", "--output", metavar="MOVIE", default="preview.mp4", help="movie to write (.mp4)")
@@ -63,6 +87,31 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--frames", metavar="SPEC", help="frames to render: N, A-B or a comma list (default: all)")
     d.add_argument("-o", "--output", metavar="DIR", default="out/demo", help="output folder (default out/demo)")
     return p
+
+
+def _render(args) -> int:
+    from render.job import StopFlag
+
+    from .frames import select_frames
+    from .scene_file import load_scene
+
+    frames = select_frames(load_scene(args.scene).timeline, args.frames, args.start, args.end, args.step)
+    if args.scheduler:
+        from render.dask_farm import render_on_dask
+        res = render_on_dask(args.scheduler, args.scene, args.output, frames, args.chunk, args.overwrite, args.progress)
+        print(f"{res['frames']} frames complete through {args.scheduler} ({res['chunks']} chunks) in "
+              f"{res['seconds']:.0f} s: {res['pattern']}")
+        return 0
+    from render.sequence import render_sequence
+    flag = StopFlag().install()
+    try:
+        res = render_sequence(args.scene, args.output, frames=frames, overwrite=args.overwrite,
+                              progress=args.progress, log_dir=args.log_dir, stop=flag.check)
+    finally:
+        flag.uninstall()
+    print(f"{res['frames']} frames complete ({len(res['rendered'])} rendered, {res['skipped']} already done) in "
+          f"{res['seconds']:.0f} s ({res['mean_frame_s']:.2f} s per rendered frame): {res['pattern']}")
+    return 0
 
 
 def main(argv=None) -> int:
@@ -98,10 +147,15 @@ def main(argv=None) -> int:
             print(f"  animated glTF (morph targets): {res['gltf']}")
             return 0
         if args.command == "render":
-            from render.sequence import render_sequence
-            res = render_sequence(args.scene, args.output, args.frames)
-            print(f"rendered {res['frames']} frames in {res['seconds']:.0f} s ({res['mean_frame_s']:.2f} s per frame): "
-                  f"{res['pattern']}")
+            return _render(args)
+        if args.command == "farm":
+            if args.farm_command != "openjd":
+                raise MorphInputError("farm: say which kind of job to write: morph farm openjd SCENE -o JOBDIR")
+            from render.openjd import write_job_bundle
+            res = write_job_bundle(args.scene, args.output, args.frames, args.chunk, args.output_root)
+            print(f"wrote the OpenJD job bundle {res['bundle']} ({res['tasks']} render tasks of up to {args.chunk} "
+                  f"frames, then a preview); run it with: openjd run {res['template']} -p file://{res['params']} "
+                  f"--step Preview --run-dependencies")
             return 0
         if args.command == "preview":
             from render.preview import preview
@@ -113,9 +167,10 @@ def main(argv=None) -> int:
             return 0
         if args.command == "animate":
             from .animate import animate
-            from .scene_file import load_scene, parse_frames
+            from .scene_file import load_scene
+            from .frames import select_frames
             scene = load_scene(args.scene)
-            res = animate(scene, parse_frames(args.frames, scene.timeline), args.output)
+            res = animate(scene, select_frames(scene.timeline, args.frames, args.start, args.end, args.step), args.output)
             print(f"wrote {res['frames']} frames: {res['frames_dir']}/morph.####.ply")
             print(f"  animated glTF (morph targets): {res['gltf']}")
             return 0

@@ -205,10 +205,10 @@ class CameraState:
     focus_distance: float
 
 
-def camera_at(cam: CameraSpec, frame: float, frame_count: int) -> CameraState:
+def camera_at(cam: CameraSpec, frame: float, frame_count: int, start: int = 1) -> CameraState:
     """The camera at (fractional) ``frame``: keys interpolated linearly (held before the first and after
-    the last), then the turntable orbit, ``orbit`` degrees over the ``frame_count`` frames (so a 360 orbit
-    loops: frame ``frame_count + 1`` would equal frame 1)."""
+    the last), then the turntable orbit, ``orbit`` degrees over the ``frame_count`` frames from ``start``
+    (so a 360 orbit loops: frame ``start + frame_count`` would equal frame ``start``)."""
     eye, target, fov = np.array(cam.eye, float), np.array(cam.target, float), float(cam.fov)
     tracks = {"eye": [], "target": [], "fov": []}
     for k in cam.key:
@@ -224,7 +224,7 @@ def camera_at(cam: CameraSpec, frame: float, frame_count: int) -> CameraState:
     eye, target, fov = values["eye"], values["target"], float(np.atleast_1d(values["fov"])[0])
     up = np.array(cam.up, float) / np.linalg.norm(cam.up)
     if cam.orbit:
-        angle = math.radians(cam.orbit) * (frame - 1) / max(frame_count, 1)
+        angle = math.radians(cam.orbit) * (frame - start) / max(frame_count, 1)
         eye = target + _rotate(eye - target, up, angle)
     focus = cam.focus_distance or float(np.linalg.norm(target - eye))
     return CameraState(eye, target, up, fov, focus)

@@ -9,6 +9,7 @@
     [timeline]
     frames_per_segment = 12    # frames from one keyframe to the next
     hold = 1                   # frames each keyframe is shown
+    start = 1                  # number of the first frame (1001 as in film)
     easing = "smoothstep"      # linear | smoothstep | ease_in | ease_out | ease_in_out | cubic_bezier
     bezier = [0.25, 0.1, 0.25, 1.0]
 
@@ -57,6 +58,7 @@ class TimelineSpec:
     easing: str = field(default="smoothstep", metadata={"doc": "easing curve", "choices": EASINGS})
     bezier: tuple[float, float, float, float] = field(default=(0.25, 0.1, 0.25, 1.0), metadata={
         "doc": "cubic_bezier control points x1, y1, x2, y2 (x in 0..1)"})
+    start: int = field(default=1, metadata={"doc": "number of the first frame (e.g. 1001)", "range": (-10 ** 7, 10 ** 7)})
 
 
 @dataclass(frozen=True)
@@ -121,7 +123,7 @@ def load_scene(path: str | Path) -> Scene:
         meshes.append(_resolve(k.mesh, path.parent, f"{kw}.mesh"))
         textures.append(None if k.texture is None else _resolve(k.texture, path.parent, f"{kw}.texture"))
         yaws.append(k.yaw)
-    timeline = Timeline(len(spec.keyframe), tl.frames_per_segment, tl.hold, tl.easing, tuple(tl.bezier))
+    timeline = Timeline(len(spec.keyframe), tl.frames_per_segment, tl.hold, tl.easing, tuple(tl.bezier), tl.start)
     envs = [i for i, light in enumerate(spec.light) if light.type in ENVIRONMENT_LIGHTS]
     if len(envs) > 1:
         raise MorphInputError(f"{where}: light[{envs[1]}]: a scene takes one environment light (sunsky, envmap "
@@ -135,29 +137,15 @@ def load_scene(path: str | Path) -> Scene:
             light = dataclasses.replace(light, file=str(f))
         lights.append(light)
     for i, k in enumerate(spec.camera.key):
-        if not 1 <= k.frame <= timeline.frame_count:
+        if not timeline.start <= k.frame <= timeline.last:
             raise MorphInputError(f"{where}: camera.key[{i}].frame: {k.frame} is outside the timeline "
-                                  f"(1-{timeline.frame_count})")
+                                  f"({timeline.start}-{timeline.last})")
     return Scene(path, tuple(meshes), tuple(textures), tuple(yaws), tuple(fits), timeline, spec.render,
                  spec.camera, tuple(lights), spec.ground, spec.material)
 
 
 def parse_frames(spec: str | None, timeline: Timeline) -> list[int]:
-    """``--frames``: ``N`` or ``A-B`` (inclusive) or a comma list of those, inside the timeline."""
-    if spec is None:
-        return list(range(1, timeline.frame_count + 1))
-    frames: list[int] = []
-    for part in spec.split(","):
-        m = re.fullmatch(r"\s*(-?\d+)\s*(?:-\s*(-?\d+)\s*)?", part)
-        if not m:
-            raise MorphInputError(f"--frames {spec}: {part!r} is not a frame or an A-B range")
-        a = int(m.group(1))
-        b = int(m.group(2)) if m.group(2) is not None else a
-        if a > b:
-            raise MorphInputError(f"--frames {spec}: range {a}-{b} runs backwards")
-        for f in (a, b):
-            if not 1 <= f <= timeline.frame_count:
-                raise MorphInputError(f"--frames {spec}: frame {f} is outside the timeline (1-{timeline.frame_count})")
-        frames.extend(range(a, b + 1))
-    return sorted(set(frames))
+    """``--frames`` (:mod:`morph.frames`), inside the timeline; None: every frame."""
+    from .frames import select_frames
 
+    return select_frames(timeline, spec)

@@ -1,6 +1,6 @@
 """Timing of a morph sequence: frames per segment, holds, easing curves.
 
-Frame numbers start at 1. A sequence of ``K`` keyframes has ``K - 1`` segments; keyframe ``k`` is held
+Frame numbers start at ``start`` (1 unless the scene says otherwise, e.g. 1001 as in film). A sequence of ``K`` keyframes has ``K - 1`` segments; keyframe ``k`` is held
 for ``hold`` frames (the first frame of the hold is the keyframe itself), then segment ``k`` plays its
 ``frames_per_segment`` in-between frames with eased time ``u`` in (0, 1). The last keyframe closes the
 sequence with its own hold. Morph time ``k + u`` runs from 0 (first keyframe) to ``K - 1`` (last).
@@ -73,16 +73,25 @@ class Timeline:
     hold: int = 1
     easing: str = "smoothstep"
     bezier: tuple = (0.25, 0.1, 0.25, 1.0)
+    start: int = 1
 
     @property
     def frame_count(self) -> int:
         return self.keyframes * self.hold + (self.keyframes - 1) * (self.frames_per_segment - 1)
 
+    @property
+    def last(self) -> int:
+        return self.start + self.frame_count - 1
+
+    @property
+    def frames(self) -> range:
+        return range(self.start, self.last + 1)
+
     def at(self, frame: int) -> FrameTime:
-        """The morph time of ``frame`` (1-based)."""
-        if not 1 <= frame <= self.frame_count:
-            raise MorphInputError(f"frame {frame} is outside the timeline (1-{self.frame_count})")
-        i = frame - 1
+        """The morph time of ``frame`` (``start`` .. ``last``)."""
+        if not self.start <= frame <= self.last:
+            raise MorphInputError(f"frame {frame} is outside the timeline ({self.start}-{self.last})")
+        i = frame - self.start
         block = self.hold + self.frames_per_segment - 1        # one keyframe's hold + its segment's in-betweens
         k, j = divmod(i, block)
         if k >= self.keyframes - 1:                             # the last keyframe's hold

@@ -29,6 +29,13 @@ def frame_path(pattern: str, frame: int) -> Path:
     return Path(re.sub(r"#+", lambda m: f"{frame:0{len(m.group(0))}d}", pattern, count=1))
 
 
+def normalise_pattern(pattern: str) -> str:
+    """Frame-number placeholders of other tools as a run of ``#``: ``%04d`` (printf, Nuke) and ``$F4``
+    (Houdini) become ``####``."""
+    pattern = re.sub(r"%0?(\d*)d", lambda m: "#" * int(m.group(1) or 1), str(pattern))
+    return re.sub(r"\$F(\d?)", lambda m: "#" * int(m.group(1) or 1), pattern)
+
+
 def check_pattern(pattern: str) -> str:
     if not re.search(r"#+", Path(pattern).name):
         raise MorphInputError(f"-o {pattern}: the file name needs a run of '#' for the frame number, e.g. name.####.exr")
@@ -74,40 +81,72 @@ def scene_hash(scene) -> str:
     return h.hexdigest()
 
 
-def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, extras_dir: Path | None = None) -> dict:
-    """Render the requested frames to ``pattern``; with ``extras_dir`` also previews, contact sheet,
-    glTF, fit reports and swap jumps there. Returns a summary."""
+def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, extras_dir: Path | None = None,
+                    *, frames: list[int] | None = None, overwrite: bool = False, progress: str = "plain",
+                    log_dir: Path | None = None, stop=None) -> dict:
+    """Render the requested frames to ``pattern`` as a resumable job (:mod:`render.job`); with
+    ``extras_dir`` also previews, contact sheet, glTF, fit reports and swap jumps there (every frame is
+    rendered then). ``frames`` (already selected) overrides ``frames_spec``. Returns a summary; raises
+    :class:`render.job.FramesFailed` after the other frames when some failed."""
+    import traceback
+
     from PIL import Image
 
     from morph import backend
     from morph.animate import fit_scene, write_gltf
-    from morph.atomic import atomic_write, check_writable
+    from morph.atomic import atomic_write, check_writable, clean_stale_temporaries
     from morph.scene_file import load_scene, parse_frames
 
     from .denoise import denoise
+    from .job import FramesFailed, Interrupted, Progress, frame_is_complete, job_fingerprint, write_frame_log
     from .mitsuba_scene import MorphRenderer, ShownState, check_environment_maps
     from .passes import write_frame_exr
     from .scene_dict import scene_camera
     from .shots import centre_state, check_camera_outside, frame_states
 
-    check_pattern(pattern)
+    stop = stop or (lambda: None)
+    pattern = check_pattern(normalise_pattern(pattern))
     scene = load_scene(scene_path)
     check_environment_maps(scene.lights)
-    frames = parse_frames(frames_spec, scene.timeline)
+    frames = list(frames) if frames is not None else parse_frames(frames_spec, scene.timeline)
     check_writable(frame_path(pattern, frames[0]), "frames")
     if extras_dir is not None:
         check_writable(extras_dir / "keyframes" / "x.json", "reports")
+        overwrite = True
+    folder = frame_path(pattern, frames[0]).parent
+    name_re = re.compile("^" + re.sub(r"#+", lambda m: r"-?\d{%d,}" % len(m.group(0)),
+                                      re.escape(Path(pattern).name).replace(r"\#", "#"), count=1) + "$")
+    clean_stale_temporaries(folder, lambda name: bool(name_re.match(name)))
+    log_dir = Path(log_dir) if log_dir is not None else folder / ".morph" / "logs"
     t0 = time.perf_counter()
+    scene_sha = scene_hash(scene)
+    fingerprint = job_fingerprint(scene_sha)
+    report = Progress(progress, len(frames))
+    todo = [f for f in frames if overwrite or not frame_is_complete(frame_path(pattern, f), fingerprint)]
+    done = len(frames) - len(todo)
+    for f in frames:                # a skipped frame keeps the log of the run that rendered it
+        if f not in todo and not (log_dir / f"{frame_path(pattern, f).stem}.json").exists():
+            write_frame_log(log_dir, frame_path(pattern, f), {"frame": f, "status": "skipped",
+                                                             "reason": "complete for this job", "fingerprint": fingerprint})
+    if done:
+        report.status(f"{done} of {len(frames)} frames already complete for this job: skipped")
+        report.frame(done, f"{done} frames skipped")
+    out = {"frames": len(frames), "frame_numbers": frames, "rendered": [], "skipped": len(frames) - len(todo),
+           "failed": [], "pattern": pattern, "mean_frame_s": 0.0}
+    if not todo:
+        out["seconds"] = time.perf_counter() - t0
+        return out
+    stop()
     fs = fit_scene(scene, None if extras_dir is None else extras_dir / "keyframes")
+    stop()
     r = scene.render
     originals = [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)]
-    check_camera_outside(fs, frames, originals)
-    first, _ = centre_state(fs, frames[0])
+    check_camera_outside(fs, todo, originals)
+    first, _ = centre_state(fs, todo[0])
     camera = scene_camera(scene.camera, first.camera, r.width, r.height, r.spp)
     ground = min(float(k.local[:, 1].min()) for k in fs.keys)
     renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals, scene.lights,
                              scene.ground, scene.material, r.max_depth)
-    fingerprint = scene_hash(scene)
     settings = {"width": r.width, "height": r.height, "spp": r.spp, "quality": r.quality, "integrator": "path",
                 "max_depth": r.max_depth, "filter": "box", "compression": r.compression, "denoise": r.denoise,
                 "shutter": r.shutter, "subframes": r.subframes if r.shutter > 0 else 1,
@@ -116,39 +155,69 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     software = backend.versions()
     ids = ",".join(f"{k}={v}" for k, v in renderer.id_names().items())
     previews, frame_times, jumps = [], [], {}
-    for n, f in enumerate(frames, 1):
-        states, centre, ft = frame_states(fs, f)
-        pos, nor, col = centre.positions, centre.normals, centre.colors
-        tf = time.perf_counter()
-        passes = renderer.render_passes(states, f, r.spp, centre)
-        if r.denoise != "off":
-            clean = denoise(passes["rgba"][..., :3], passes["albedo"], passes["normal"])
-            if r.denoise == "replace":
-                passes["rgba"] = np.concatenate([clean, passes["rgba"][..., 3:]], axis=-1)
-            else:
-                passes["denoised"] = clean
-        seconds = time.perf_counter() - tf
-        frame_times.append(seconds)
-        if extras_dir is not None and ft.keyframe is not None and ft.keyframe not in jumps:
-            # the jump the swap causes: the same frame with the approximation instead, same seed
-            approx = renderer.render_frame([ShownState(pos, nor, col, None, centre.camera)], f, r.spp)
-            diff = np.abs(approx[..., :3] - passes["rgba"][..., :3]).max(axis=2)
-            jumps[ft.keyframe] = {"frame": f, "mean_abs_rgb": float(diff.mean()),
-                                  "pixels_over_0.05": float((diff > 0.05).mean()),
-                                  "hausdorff_pct": fs.reports[ft.keyframe]["distance"]["hausdorff_pct"]}
-        header = {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path),
-                  "morph:scene_sha256": fingerprint, "morph:shows": "original" if ft.keyframe is not None else "lattice",
-                  "morph:ids": ids, "morph:software": software, "morph:render": settings,
-                  "morph:render_seconds": float(seconds)}
+    report.status(f"rendering {len(todo)} frames")
+    for f in todo:
         path = frame_path(pattern, f)
-        write_frame_exr(path, passes, header, r.compression)
+        tf = time.perf_counter()
+        timings = {}
+        try:
+            stop()
+            states, centre, ft = frame_states(fs, f)
+            pos, nor, col = centre.positions, centre.normals, centre.colors
+            passes = renderer.render_passes(states, f, r.spp, centre, stop=stop)
+            timings["render_s"] = time.perf_counter() - tf
+            if r.denoise != "off":
+                td = time.perf_counter()
+                clean = denoise(passes["rgba"][..., :3], passes["albedo"], passes["normal"])
+                if r.denoise == "replace":
+                    passes["rgba"] = np.concatenate([clean, passes["rgba"][..., 3:]], axis=-1)
+                else:
+                    passes["denoised"] = clean
+                timings["denoise_s"] = time.perf_counter() - td
+            seconds = time.perf_counter() - tf
+            if extras_dir is not None and ft.keyframe is not None and ft.keyframe not in jumps:
+                # the jump the swap causes: the same frame with the approximation instead, same seed
+                approx = renderer.render_frame([ShownState(pos, nor, col, None, centre.camera)], f, r.spp)
+                diff = np.abs(approx[..., :3] - passes["rgba"][..., :3]).max(axis=2)
+                jumps[ft.keyframe] = {"frame": f, "mean_abs_rgb": float(diff.mean()),
+                                      "pixels_over_0.05": float((diff > 0.05).mean()),
+                                      "hausdorff_pct": fs.reports[ft.keyframe]["distance"]["hausdorff_pct"]}
+            header = {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path),
+                      "morph:scene_sha256": scene_sha, "morph:fingerprint": fingerprint,
+                      "morph:shows": "original" if ft.keyframe is not None else "lattice",
+                      "morph:ids": ids, "morph:software": software, "morph:render": settings,
+                      "morph:render_seconds": float(seconds)}
+            stop()
+            tw = time.perf_counter()
+            write_frame_exr(path, passes, header, r.compression)
+            timings["write_s"] = time.perf_counter() - tw
+        except Interrupted:
+            write_frame_log(log_dir, path, {"frame": f, "status": "interrupted", "timings": timings,
+                                            "fingerprint": fingerprint})
+            raise
+        except Exception as exc:       # one frame failed: say so, log it, go on with the others
+            out["failed"].append(f)
+            write_frame_log(log_dir, path, {"frame": f, "status": "failed", "timings": timings,
+                                            "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(),
+                                            "fingerprint": fingerprint})
+            done += 1
+            report.frame(done, f"frame {f} FAILED: {type(exc).__name__}: {exc}")
+            continue
+        timings["total_s"] = time.perf_counter() - tf
+        frame_times.append(seconds)
+        out["rendered"].append(f)
+        write_frame_log(log_dir, path, {"frame": f, "status": "done", "timings": timings, "fingerprint": fingerprint})
         if extras_dir is not None:
             srgb = linear_to_srgb8(passes.get("denoised", passes["rgba"][..., :3]))   # the preview shows the denoised picture
             atomic_write(path.with_suffix(".png"), lambda tmp: Image.fromarray(srgb).save(tmp, format="PNG"))
             previews.append(srgb)
-        _progress(f"[render] frame {f} ({n}/{len(frames)}, {100 * n // len(frames)}%) {seconds:.2f} s -> {path}")
-    out = {"frames": len(frames), "frame_numbers": frames, "pattern": pattern, "seconds": time.perf_counter() - t0,
-           "mean_frame_s": float(np.mean(frame_times))}
+        done += 1
+        report.frame(done, f"frame {f} {seconds:.2f} s -> {path}")
+    out["seconds"] = time.perf_counter() - t0
+    out["mean_frame_s"] = float(np.mean(frame_times)) if frame_times else 0.0
+    if out["failed"]:
+        raise FramesFailed(f"{len(out['failed'])} of {len(frames)} frames failed: "
+                           f"{','.join(map(str, out['failed']))} (logs in {log_dir})")
     if extras_dir is not None:
         atomic_write(extras_dir / "swap_jumps.json", lambda tmp: Path(tmp).write_text(json.dumps(
             {str(k): v for k, v in sorted(jumps.items())}, indent=2)))

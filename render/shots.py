@@ -31,12 +31,12 @@ def subframe_times(frame: int, shutter: float, subframes: int) -> list[float]:
 
 def _lattice_at(fs: FittedScene, t: float):
     """Lattice positions, normals, colours at fractional frame ``t`` (linear between frames)."""
-    n = fs.scene.timeline.frame_count
-    t = min(max(t, 1.0), float(n))
+    tl = fs.scene.timeline
+    t = min(max(t, float(tl.start)), float(tl.last))
     f0 = int(math.floor(t))
     a = t - f0
     p0, c0, n0, _ = frame_state(fs, f0)
-    if a == 0.0 or f0 >= n:
+    if a == 0.0 or f0 >= tl.last:
         return p0, n0, c0
     p1, c1, n1, _ = frame_state(fs, f0 + 1)
     nor = (1 - a) * n0 + a * n1
@@ -46,14 +46,15 @@ def _lattice_at(fs: FittedScene, t: float):
 
 def centre_state(fs: FittedScene, frame: int):
     pos, col, nor, ft = frame_state(fs, frame)
-    return ShownState(pos, nor, col, ft.keyframe, camera_at(fs.scene.camera, frame, fs.scene.timeline.frame_count)), ft
+    tl = fs.scene.timeline
+    return ShownState(pos, nor, col, ft.keyframe, camera_at(fs.scene.camera, frame, tl.frame_count, tl.start)), ft
 
 
 def frame_states(fs: FittedScene, frame: int):
     """``(states, centre, frame_time)``: the sub-frame states to render and the state at the shutter's
     centre (for ids and depth)."""
     scene = fs.scene
-    n = scene.timeline.frame_count
+    tl = scene.timeline
     centre, ft = centre_state(fs, frame)
     pos, nor, col = centre.positions, centre.normals, centre.colors
     times = subframe_times(frame, scene.render.shutter, scene.render.subframes)
@@ -61,7 +62,7 @@ def frame_states(fs: FittedScene, frame: int):
         return [centre], centre, ft
     states = []
     for t in times:
-        cam = camera_at(scene.camera, t, n)
+        cam = camera_at(scene.camera, t, tl.frame_count, tl.start)
         if ft.keyframe is not None:
             states.append(ShownState(pos, nor, col, ft.keyframe, cam))
         else:

@@ -32,7 +32,8 @@ def test_readme_examples_run(tmp_path, assets):
                            capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, (line, r.stderr)
     assert len(list((tmp_path / "paper_meshes" / "frames").glob("morph.*.ply"))) == 4
-    assert sorted(p.name for p in (tmp_path / "frames").iterdir()) == ["paper.0012.exr", "paper.0013.exr"]
+    assert sorted(p.name for p in (tmp_path / "frames").glob("*.exr")) == ["paper.0012.exr", "paper.0013.exr"]
+    assert (tmp_path / "frames" / ".morph" / "logs" / "paper.0013.json").is_file()
     for name in ("duck.lattice.npz", "duck_fit.glb", "duck_report.json", "spot_fit.ply", "vase_paper.json",
                  "paper_meshes/morph.glb"):
         assert (tmp_path / name).stat().st_size > 0
@@ -57,7 +58,7 @@ def test_demo_scene_renders_end_to_end(tmp_path, assets):
                         "-o", str(out)], capture_output=True, text=True, timeout=900,
                        env=dict(os.environ, MORPH_ASSETS=str(assets)))
     assert r.returncode == 0, r.stderr
-    assert "contact sheet:" in r.stdout and "[render] frame 25 (25/25, 100%)" in r.stderr
+    assert "contact sheet:" in r.stdout and "(25/25, 100%)" in r.stderr
     frames = sorted((out / "frames").glob("morph.*.exr"))
     assert len(frames) == 25
     with OpenEXR.File(str(frames[12])) as f:
