@@ -44,9 +44,33 @@ def progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def fit_scene(scene: Scene, report_dir: Path | None = None) -> FittedScene:
+def fit_key(path: Path, texture, yaw: float, settings) -> str:
+    """What a keyframe's fit depends on: the mesh and texture bytes, the yaw, the fit settings and the
+    morph version."""
+    import hashlib
+    from importlib import metadata
+
+    from .config import to_dict
+
+    h = hashlib.sha256(Path(path).read_bytes())
+    if texture is not None:
+        h.update(Path(texture).read_bytes())
+    try:
+        version = metadata.version("morph")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    h.update(json.dumps({"yaw": yaw, "fit": to_dict(settings), "morph": version}, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | None = None, stop=None) -> FittedScene:
     """Fit every keyframe. The fit reports (seconds of exact distance queries each) are only measured
-    when ``report_dir`` asks for them; a render node that just needs the lattices skips them."""
+    when ``report_dir`` asks for them; a render node that just needs the lattices skips them.
+
+    With ``cache_dir`` (and no reports), each fitted lattice is kept there as a lattice file named by
+    :func:`fit_key`, and later runs load it instead of fitting again: the chunks of a farm job fit
+    once between them. A fit is deterministic, so a cached lattice is the one a fit would give.
+    ``stop()`` is called between keyframes (a farm's SIGTERM lands there)."""
     from .fit import fit
     from .lattice import rotation_from_euler_deg
     from .mesh_io import SourceMesh, load_mesh
@@ -59,9 +83,28 @@ def fit_scene(scene: Scene, report_dir: Path | None = None) -> FittedScene:
             r = rotation_from_euler_deg([0.0, yaw, 0.0])
             mesh = SourceMesh(**{**mesh.__dict__, "vertices": mesh.vertices @ r.T, "normals": mesh.normals @ r.T})
         meshes.append(mesh)
+    from .lattice_file import load_lattice, save_lattice
+
     keys, reports = [], []
     for i, (path, mesh, settings) in enumerate(zip(scene.meshes, meshes, scene.fits)):
+        if stop is not None:
+            stop()
+        cached = None
+        if cache_dir is not None and report_dir is None:
+            cached = Path(cache_dir) / f"{fit_key(path, scene.textures[i], scene.yaws[i], settings)}.npz"
+            if cached.is_file():
+                try:
+                    lattice = load_lattice(cached)
+                    keys.append(keyframe(lattice))
+                    reports.append(None)
+                    progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: cached ({cached.name[:12]})")
+                    continue
+                except Exception:          # a damaged cache entry is fitted again
+                    pass
         res = fit(mesh, settings)
+        if cached is not None:
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            save_lattice(cached, res.lattice)
         seconds = res.stats.timings_ms["total"] / 1e3
         if report_dir is None:
             reports.append(None)
@@ -73,7 +116,10 @@ def fit_scene(scene: Scene, report_dir: Path | None = None) -> FittedScene:
             progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the "
                       f"diagonal, {seconds:.1f} s")
         keys.append(keyframe(res.lattice))
-    return FittedScene(scene, tuple(keys), res.lattice.faces, tuple(reports), tuple(meshes))
+    from .lattice import lattice_faces
+
+    return FittedScene(scene, tuple(keys), lattice_faces(scene.fits[0].rows, scene.fits[0].cols), tuple(reports),
+                       tuple(meshes))
 
 
 def frame_state(fs: FittedScene, frame: int):

@@ -176,7 +176,8 @@ def main(argv=None) -> int:
             return 0
         return 2
     except MorphError as exc:
-        print(f"morph: error: {exc}", file=sys.stderr)
+        stopped = exc.exit_code > 128        # render.job.Interrupted: a signal, not an error of the input
+        print(f"morph: {'' if stopped else 'error: '}{exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("morph: interrupted", file=sys.stderr)

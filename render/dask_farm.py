@@ -34,11 +34,14 @@ def run_chunk(argv: list[str], env: dict) -> dict:
     """On a worker: one ``morph render`` subprocess for a chunk. Exit 2 (bad input) comes back as a
     result (retrying cannot help); any other failure raises, so Dask retries the chunk."""
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "morph.cli", *argv], env={**os.environ, **env},
-                       capture_output=True, text=True)
-    out = {"rc": r.returncode, "seconds": time.perf_counter() - t0, "stderr": r.stderr[-2000:], "host": os.uname()[1]}
-    if r.returncode not in (0, 2):
-        raise ChunkFailed(f"morph render exited {r.returncode}: {r.stderr.strip().splitlines()[-1:] or ''}")
+    launched = time.time()
+    p = subprocess.Popen([sys.executable, "-m", "morph.cli", *argv], env={**os.environ, **env},
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _, stderr = p.communicate()
+    out = {"rc": p.returncode, "seconds": time.perf_counter() - t0, "launched_epoch": launched, "pid": p.pid,
+           "stderr": stderr[-2000:], "host": os.uname()[1]}
+    if p.returncode not in (0, 2):
+        raise ChunkFailed(f"morph render exited {p.returncode}: {stderr.strip().splitlines()[-1:] or ''}")
     return out
 
 
@@ -75,7 +78,7 @@ def render_on_dask(scheduler: str, scene_path, pattern: str, frames: list[int], 
                                 resources={"render": 1}, retries=retries, pure=False)
             futures[fut] = part
         report.status(f"{len(parts)} chunks of up to {chunk} frames sent to {scheduler}")
-        done_frames, bad = 0, []
+        done_frames, bad, results = 0, [], []
         for fut in as_completed(list(futures)):
             part = futures.pop(fut)
             try:
@@ -85,6 +88,8 @@ def render_on_dask(scheduler: str, scene_path, pattern: str, frames: list[int], 
                 res = None
             finally:
                 fut.release()                  # or Dask recomputes it when its worker goes away
+            if res is not None:
+                results.append({**res, "frames": part, "received_epoch": time.time()})
             if res is not None and res["rc"] == 2:
                 raise MorphInputError(res["stderr"].strip().splitlines()[-1].removeprefix("morph: error: "))
             done_frames += len(part)
@@ -96,5 +101,5 @@ def render_on_dask(scheduler: str, scene_path, pattern: str, frames: list[int], 
     if missing or bad:
         raise MorphError(f"{len(missing)} of {len(frames)} frames are missing after the Dask run"
                          + (f" ({'; '.join(bad)})" if bad else ""))
-    return {"frames": len(frames), "chunks": len(parts), "pattern": pattern,
+    return {"frames": len(frames), "chunks": len(parts), "pattern": pattern, "results": results,
             "seconds": time.perf_counter() - t0}

@@ -4,7 +4,8 @@
   the scene file, every input file, the morph, Mitsuba and Dr.Jit versions and the variant) is complete
   and skipped unless ``--overwrite``; a frame of another job version is rendered again. Frames are only
   ever renamed into place whole (:mod:`morph.atomic`); leftover temporary files of killed runs are
-  removed at the start.
+  removed at the start. The fitted keyframe lattices are kept in ``.morph/fits`` beside the frames
+  (named by what the fit depends on), so the chunks of a job fit once between them.
 * **Exit status**: 0 when every requested frame exists; 1 when a frame failed (the others are still
   rendered first); 2 for bad input; 128 + N after signal N.
 * **Cancellation**: SIGTERM, SIGINT and SIGHUP set a flag that is checked between sample passes (at most
@@ -16,7 +17,7 @@
   stderr in every format.
 * **Frame logs**: one JSON file per frame under ``--log-dir`` (default ``.morph/logs`` beside the frames):
   host, pid, argv, status (``done``, ``skipped``, ``failed``, ``interrupted``), timings, error and
-  traceback.
+  traceback; and ``run.HOST.PID.json`` per run with its phases (setup, fit, scene load, frame times).
 """
 
 from __future__ import annotations
@@ -138,4 +139,15 @@ def write_frame_log(log_dir: Path, frame_file: Path, record: dict) -> None:
     record = {"frame_file": str(frame_file), "host": socket.gethostname(), "pid": os.getpid(), "argv": sys.argv,
               "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **record}
     atomic_write(log_dir / f"{frame_file.stem}.json",
+                 lambda tmp: Path(tmp).write_text(json.dumps(record, indent=2, default=str)))
+
+
+def write_run_log(log_dir: Path, record: dict) -> None:
+    """``run.HOST.PID.json``: the phases of one ``morph render`` run (setup, fit, scene load, frames)."""
+    from morph.atomic import atomic_write
+
+    log_dir.mkdir(parents=True, exist_ok=True)
+    host = socket.gethostname().split(".")[0]
+    record = {"host": host, "pid": os.getpid(), "argv": sys.argv, **record}
+    atomic_write(log_dir / f"run.{host}.{os.getpid()}.json",
                  lambda tmp: Path(tmp).write_text(json.dumps(record, indent=2, default=str)))

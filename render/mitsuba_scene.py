@@ -69,6 +69,8 @@ def _flat(a, dtype=np.float32):
 
 def check_environment_maps(lights) -> None:
     """One clear error if an environment map cannot be read (checked before any fitting)."""
+    if not any(light.type == "envmap" for light in lights or ()):
+        return
     mi, _ = backend.load()
     for light in lights or ():
         if light.type == "envmap":

@@ -77,7 +77,8 @@ def scene_hash(scene) -> str:
     """Fingerprint of a job: the scene file's bytes and every input file's bytes."""
     h = hashlib.sha256(Path(scene.path).read_bytes())
     for p in list(scene.meshes) + [t for t in scene.textures if t is not None]:
-        h.update(Path(p).read_bytes())
+        # a missing input is reported by the mesh loader, with its own message
+        h.update(Path(p).read_bytes() if Path(p).is_file() else f"missing:{p}".encode())
     return h.hexdigest()
 
 
@@ -98,13 +99,16 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     from morph.scene_file import load_scene, parse_frames
 
     from .denoise import denoise
-    from .job import FramesFailed, Interrupted, Progress, frame_is_complete, job_fingerprint, write_frame_log
+    from .job import (FramesFailed, Interrupted, Progress, frame_is_complete, job_fingerprint, write_frame_log,
+                      write_run_log)
     from .mitsuba_scene import MorphRenderer, ShownState, check_environment_maps
     from .passes import write_frame_exr
     from .scene_dict import scene_camera
     from .shots import centre_state, check_camera_outside, frame_states
 
     stop = stop or (lambda: None)
+    started = time.time()
+    phases = {}
     pattern = check_pattern(normalise_pattern(pattern))
     scene = load_scene(scene_path)
     check_environment_maps(scene.lights)
@@ -137,7 +141,11 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
         out["seconds"] = time.perf_counter() - t0
         return out
     stop()
-    fs = fit_scene(scene, None if extras_dir is None else extras_dir / "keyframes")
+    phases["setup_s"] = time.perf_counter() - t0
+    tp = time.perf_counter()
+    fs = fit_scene(scene, None if extras_dir is None else extras_dir / "keyframes", cache_dir=folder / ".morph" / "fits",
+                   stop=stop)
+    phases["fit_s"] = time.perf_counter() - tp      # Mitsuba's import and the ray-casting kernels included
     stop()
     r = scene.render
     originals = [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)]
@@ -145,8 +153,10 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     first, _ = centre_state(fs, todo[0])
     camera = scene_camera(scene.camera, first.camera, r.width, r.height, r.spp)
     ground = min(float(k.local[:, 1].min()) for k in fs.keys)
+    tp = time.perf_counter()
     renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals, scene.lights,
                              scene.ground, scene.material, r.max_depth)
+    phases["scene_load_s"] = time.perf_counter() - tp
     settings = {"width": r.width, "height": r.height, "spp": r.spp, "quality": r.quality, "integrator": "path",
                 "max_depth": r.max_depth, "filter": "box", "compression": r.compression, "denoise": r.denoise,
                 "shutter": r.shutter, "subframes": r.subframes if r.shutter > 0 else 1,
@@ -204,7 +214,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
             report.frame(done, f"frame {f} FAILED: {type(exc).__name__}: {exc}")
             continue
         timings["total_s"] = time.perf_counter() - tf
-        frame_times.append(seconds)
+        frame_times.append(timings["total_s"])
         out["rendered"].append(f)
         write_frame_log(log_dir, path, {"frame": f, "status": "done", "timings": timings, "fingerprint": fingerprint})
         if extras_dir is not None:
@@ -215,6 +225,10 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
         report.frame(done, f"frame {f} {seconds:.2f} s -> {path}")
     out["seconds"] = time.perf_counter() - t0
     out["mean_frame_s"] = float(np.mean(frame_times)) if frame_times else 0.0
+    # one record per run beside the frame logs: where the time went (farm overhead per chunk)
+    write_run_log(log_dir, {"started_epoch": started, "phases": phases, "frames": out["rendered"],
+                            "frame_seconds": frame_times, "failed": out["failed"], "seconds": out["seconds"],
+                            "fingerprint": fingerprint})
     if out["failed"]:
         raise FramesFailed(f"{len(out['failed'])} of {len(frames)} frames failed: "
                            f"{','.join(map(str, out['failed']))} (logs in {log_dir})")

@@ -69,7 +69,7 @@ def test_animate_frame_subset_and_bad_input(tmp_path, assets, morph_cli):
         "morph.0001.ply", "morph.0002.ply", "morph.0005.ply"]
     cases = [
         ("--frames", "20", SCENE, "outside the timeline"),
-        ("--frames", "5-2", SCENE, "runs backwards"),
+        ("--frames", "5-2x0", SCENE, "step must be a positive integer"),
         ("--frames", "x", SCENE, "--frames x"),
         (None, None, SCENE.split("[[keyframe]]")[0] + "[[keyframe]]" + SCENE.split("[[keyframe]]")[1], "two or more keyframes"),
         (None, None, SCENE.replace("easing = \"ease_in_out\"", "easing = \"bounce\""), "timeline.easing"),

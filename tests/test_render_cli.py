@@ -38,7 +38,7 @@ def test_render_frames(tmp_path, assets, morph_cli, compression):
     r = morph_cli("render", scene, "--frames", "1-3", "-o", tmp_path / "out" / "shot.####.exr",
                   env={"MORPH_ASSETS": str(assets)})
     assert r.returncode == 0, r.stderr
-    files = sorted((tmp_path / "out").iterdir())
+    files = sorted((tmp_path / "out").glob("*.exr"))
     assert [f.name for f in files] == ["shot.0001.exr", "shot.0002.exr", "shot.0003.exr"]
     with OpenEXR.File(str(files[1]), separate_channels=True) as f:
         ch = {k: v.pixels for k, v in f.channels().items()}
