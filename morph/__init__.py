@@ -18,8 +18,9 @@ A short tour::
 Modules, in dependency order: ``errors``, ``color``, ``texture``, ``mesh_io``, ``lattice``, ``backend``
 (the one place that imports Mitsuba / Dr.Jit), ``raycast`` / ``raycast_numpy``, ``closest``,
 ``attributes``, ``slices``, ``config``, ``settings``, ``fit``, ``refine``, ``report``, ``heatmap``,
-``lattice_file``, ``gltf``, ``export``, ``fit_file``; for sequences ``timeline``, ``scene_file``,
-``interpolate``, ``animate``; ``cli`` last. Rendering lives in the sibling package ``render``.
+``lattice_file``, ``gltf``, ``export``, ``fit_file``, ``winding``, ``atomic``; for sequences
+``timeline``, ``frames`` (frame specs), ``render_settings`` (the scene file's render tables),
+``scene_file``, ``interpolate``, ``animate``; ``cli`` last. Rendering lives in the sibling package ``render``.
 """
 
 from .errors import MorphBackendError, MorphError, MorphInputError
