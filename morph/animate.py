@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import sys
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,9 @@ import numpy as np
 from .atomic import atomic_write, check_writable
 from .export import export_mesh
 from .gltf import GlbBuilder
-from .interpolate import Keyframe, blend, keyframe
+from .errors import MorphInputError
+from .interpolate import Keyframe
+from .part_morph import GROWN_SCALE
 from .scene_file import Scene
 
 
@@ -37,6 +40,12 @@ class FittedScene:
     faces: np.ndarray
     reports: tuple         # fit report per keyframe (None where not measured)
     meshes: tuple = ()     # the source models as fitted (after yaw), for swapping in the originals
+    tracks: tuple = ()     # PartTrack per canonical part (morph.part_morph)
+
+    @cached_property
+    def player(self):
+        from .part_morph import TrackPlayer
+        return TrackPlayer(self.tracks)
 
 
 def progress(msg: str) -> None:
@@ -63,71 +72,210 @@ def fit_key(path: Path, texture, yaw: float, settings) -> str:
     return h.hexdigest()
 
 
+def _fit_part(mesh, settings, cache_file, label, report_path):
+    """Fit one part (or load it from the cache); returns ``(lattice, report or None)``."""
+    from .fit import fit
+    from .lattice_file import load_lattice, save_lattice
+    from .report import fit_report
+
+    if cache_file is not None and cache_file.is_file():
+        try:
+            lattice = load_lattice(cache_file)
+            progress(f"{label}: cached ({cache_file.name[:12]})")
+            return lattice, None
+        except Exception:          # a damaged cache entry is fitted again
+            pass
+    res = fit(mesh, settings)
+    if cache_file is not None:
+        cache_file.parent.mkdir(parents=True, exist_ok=True)
+        save_lattice(cache_file, res.lattice)
+    seconds = res.stats.timings_ms["total"] / 1e3
+    if report_path is None:
+        progress(f"{label}: {seconds:.1f} s")
+        return res.lattice, None
+    rep = fit_report(mesh, res.lattice, res.stats)
+    atomic_write(report_path, lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=2)))
+    progress(f"{label}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the diagonal, {seconds:.1f} s")
+    return res.lattice, rep
+
+
+def _pair(scene, meshes, splits, where):
+    """Canonical part names per keyframe, ``[{model part name: canonical name}]``: the names after
+    ``[keyframe.rename]``; with ``pairing = "auto"`` each model's parts take the names of the previous
+    model's parts they overlap best (:func:`morph.parts.auto_pairs`)."""
+    from .parts import PartFrame, auto_pairs, bbox_frame
+
+    canon = []
+    for k, parts in enumerate(splits):
+        rename = scene.renames[k] if scene.renames else {}
+        for old in rename:
+            if old not in parts:
+                raise MorphInputError(f"{where}: keyframe[{k}].rename.{old}: {scene.meshes[k].name} has no part "
+                                      f"{old!r} (its parts: {', '.join(parts)})")
+        canon.append({name: rename.get(name, name) for name in parts})
+
+    def normalised(k):
+        lo, hi = meshes[k].bounds
+        centre, diag = 0.5 * (lo + hi), meshes[k].diagonal
+        out = {}
+        for name, part in splits[k].items():
+            f = bbox_frame(part.vertices)
+            out[canon[k][name]] = PartFrame((f.origin - centre) / diag, f.rotation, f.scale / diag)
+        return out
+
+    if scene.pairing == "auto":
+        for k in range(1, len(splits)):
+            here = normalised(k)
+            by_model = {canon[k][n]: n for n in splits[k]}
+            pairs = auto_pairs(normalised(k - 1), here)
+            for c_here, c_prev in pairs.items():
+                canon[k][by_model[c_here]] = c_prev
+    return canon
+
+
 def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | None = None, stop=None) -> FittedScene:
-    """Fit every keyframe. The fit reports (seconds of exact distance queries each) are only measured
-    when ``report_dir`` asks for them; a render node that just needs the lattices skips them.
+    """Fit every part of every keyframe and pair them into tracks (:mod:`morph.part_morph`). The fit
+    reports (seconds of exact distance queries each) are only measured when ``report_dir`` asks for
+    them; a render node that just needs the lattices skips them.
 
     With ``cache_dir`` (and no reports), each fitted lattice is kept there as a lattice file named by
     :func:`fit_key`, and later runs load it instead of fitting again: the chunks of a farm job fit
     once between them. A fit is deterministic, so a cached lattice is the one a fit would give.
-    ``stop()`` is called between keyframes (a farm's SIGTERM lands there)."""
-    from .fit import fit
-    from .lattice import rotation_from_euler_deg
-    from .mesh_io import SourceMesh, load_mesh
-    from .report import fit_report
+    ``stop()`` is called between fits (a farm's SIGTERM lands there)."""
+    from dataclasses import replace
 
-    meshes = []
-    for path, tex, yaw in zip(scene.meshes, scene.textures, scene.yaws):   # validate all inputs first
+    from .lattice import lattice_faces, rotation_from_euler_deg
+    from .mesh_io import SourceMesh, load_mesh
+    from .part_morph import PartTrack, concatenated_faces, tracks_state
+    from .parts import PartFrame, frame_of, split_parts
+
+    where = str(scene.path)
+    meshes, splits = [], []
+    for k, (path, tex, yaw) in enumerate(zip(scene.meshes, scene.textures, scene.yaws)):   # validate all inputs first
         mesh = load_mesh(path, texture=tex)
         if yaw:
             r = rotation_from_euler_deg([0.0, yaw, 0.0])
             mesh = SourceMesh(**{**mesh.__dict__, "vertices": mesh.vertices @ r.T, "normals": mesh.normals @ r.T})
         meshes.append(mesh)
-    from .lattice_file import load_lattice, save_lattice
+        mode = scene.splits[k] if scene.splits else "whole"
+        splits.append(split_parts(mesh, mode, f"{where}: keyframe[{k}].parts"))
+    canon = _pair(scene, meshes, splits, where)
+    names = list(dict.fromkeys(c for per in canon for c in per.values()))
+    specs = {p.name: p for p in scene.part_specs}
+    for i, p in enumerate(scene.part_specs):
+        for key, value in (("name", p.name), ("parent", p.parent), ("grow_from", p.grow_from)):
+            if value is not None and value not in names:
+                raise MorphInputError(f"{where}: part[{i}].{key}: no keyframe has a part {value!r} "
+                                      f"(parts: {', '.join(names)})")
+    for n in names:                          # parents form a tree
+        seen, p = {n}, specs.get(n)
+        while p is not None and p.parent is not None:
+            if p.parent in seen:
+                raise MorphInputError(f"{where}: part {n!r}: its parents form a cycle")
+            seen.add(p.parent)
+            p = specs.get(p.parent)
+    for k, per in enumerate(canon):
+        dup = [c for c in per.values() if list(per.values()).count(c) > 1]
+        if dup:
+            raise MorphInputError(f"{where}: keyframe[{k}]: two parts pair as {dup[0]!r}; rename one")
 
-    keys, reports = [], []
-    for i, (path, mesh, settings) in enumerate(zip(scene.meshes, meshes, scene.fits)):
-        if stop is not None:
-            stop()
-        cached = None
-        if cache_dir is not None and report_dir is None:
-            cached = Path(cache_dir) / f"{fit_key(path, scene.textures[i], scene.yaws[i], settings)}.npz"
-            if cached.is_file():
-                try:
-                    lattice = load_lattice(cached)
-                    keys.append(keyframe(lattice))
-                    reports.append(None)
-                    progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: cached ({cached.name[:12]})")
-                    continue
-                except Exception:          # a damaged cache entry is fitted again
-                    pass
-        res = fit(mesh, settings)
-        if cached is not None:
-            cached.parent.mkdir(parents=True, exist_ok=True)
-            save_lattice(cached, res.lattice)
-        seconds = res.stats.timings_ms["total"] / 1e3
+    # fit: lattices[k][canonical name]
+    lattices, reports = [], []
+    total = sum(len(p) for p in splits)
+    done = 0
+    for k, (path, parts) in enumerate(zip(scene.meshes, splits)):
+        here, reps = {}, {}
+        for name, part in parts.items():
+            if stop is not None:
+                stop()
+            c = canon[k][name]
+            spec = specs.get(c)
+            settings = scene.fits[k]
+            if spec is not None and (spec.rows or spec.cols):
+                settings = replace(settings, rows=spec.rows or settings.rows, cols=spec.cols or settings.cols)
+            cache_file = None
+            if cache_dir is not None and report_dir is None:
+                key = fit_key(path, scene.textures[k], scene.yaws[k], settings)
+                if len(parts) > 1:
+                    import hashlib
+                    key = hashlib.sha256(f"{key}:{scene.splits[k]}:{name}".encode()).hexdigest()
+                cache_file = Path(cache_dir) / f"{key}.npz"
+            done += 1
+            label = f"[fit {done}/{total}] {path.name}" + ("" if len(parts) == 1 else f" {name}")
+            rp = None if report_dir is None else report_dir / (f"{k:02d}_{path.stem}.json" if len(parts) == 1
+                                                               else f"{k:02d}_{path.stem}_{name}.json")
+            here[c], reps[c] = _fit_part(part, settings, cache_file, label, rp)
+        lattices.append(here)
         if report_dir is None:
             reports.append(None)
-            progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: {seconds:.1f} s")
-        else:
-            rep = fit_report(mesh, res.lattice, res.stats)
-            reports.append(rep)
-            atomic_write(report_dir / f"{i:02d}_{path.stem}.json", lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=2)))
-            progress(f"[fit {i + 1}/{len(meshes)}] {path.name}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the "
-                      f"diagonal, {seconds:.1f} s")
-        keys.append(keyframe(res.lattice))
-    from .lattice import lattice_faces
+        elif len(here) == 1:
+            reports.append(next(iter(reps.values())))
+        else:   # the largest distance of the parts, each relative to its part's own diagonal
+            reports.append({"parts": reps, "distance": {
+                "hausdorff_pct": max(r["distance"]["hausdorff_pct"] for r in reps.values()),
+                "chamfer_pct": max(r["distance"]["chamfer_pct"] for r in reps.values())}})
 
-    return FittedScene(scene, tuple(keys), lattice_faces(scene.fits[0].rows, scene.fits[0].cols), tuple(reports),
-                       tuple(meshes))
+    # normalise each model by the bounding box of its lattices
+    norms = []
+    for here in lattices:
+        allp = np.concatenate([lat.positions for lat in here.values()])
+        lo, hi = allp.min(axis=0), allp.max(axis=0)
+        norms.append((0.5 * (lo + hi), float(np.linalg.norm(hi - lo))))
+    tracks = []
+    for n in names:
+        spec = specs.get(n)
+        kind = spec.frame if spec is not None else "bbox"
+        per = []
+        for k, here in enumerate(lattices):
+            if n not in here:
+                per.append(None)
+                continue
+            lat = here[n]
+            centre, scale = norms[k]
+            p = (lat.positions - centre) / scale
+            if len(names) == 1 and kind == "bbox":
+                frame = PartFrame(np.zeros(3), np.eye(3), 1.0)     # a whole model: its normalised frame
+            else:
+                frame = frame_of(p, kind)
+            per.append((frame.to_local(p), lat.colors, lat.normals @ frame.rotation, frame, lat))
+        shapes = [x for x in per if x is not None]
+        res = {(x[4].rows, x[4].cols) for x in shapes}
+        if len(res) > 1:
+            raise MorphInputError(f"{where}: part {n!r}: lattices of different resolutions {sorted(res)} cannot be paired")
+        faces = shapes[0][4].faces
+        local, colors, normals, frames, present = [], [], [], [], []
+        for k, x in enumerate(per):
+            if x is not None:
+                local.append(x[0]), colors.append(x[1]), normals.append(x[2]), frames.append(x[3]), present.append(True)
+                continue
+            # absent here: a point at its place in the nearest keyframe that has it, or at grow_from's origin
+            near = min((j for j, y in enumerate(per) if y is not None), key=lambda j: abs(j - k))
+            y = per[near]
+            origin = y[3].origin
+            if spec is not None and spec.grow_from is not None and spec.grow_from in lattices[k]:
+                gl = lattices[k][spec.grow_from]
+                origin = frame_of((gl.positions - norms[k][0]) / norms[k][1], "bbox").origin
+            local.append(y[0]), colors.append(y[1]), normals.append(y[2]), present.append(False)
+            frames.append(PartFrame(origin, y[3].rotation, GROWN_SCALE))
+        tracks.append(PartTrack(n, faces, tuple(local), tuple(colors), tuple(normals), tuple(frames), tuple(present),
+                                0.0 if spec is None else spec.start, 1.0 if spec is None else spec.end, None))
+    index = {t.name: i for i, t in enumerate(tracks)}
+    tracks = [replace(t, parent=index.get(specs[t.name].parent) if t.name in specs and specs[t.name].parent else None)
+              for t in tracks]
+    faces = concatenated_faces(tracks)
+    keys = []
+    for k in range(len(lattices)):
+        seg, u = (k, 0.0) if k < len(lattices) - 1 else (k - 1, 1.0)
+        pos, col, nor = tracks_state(tracks, seg, u)
+        keys.append(Keyframe(pos, col, nor, norms[k][0], norms[k][1]))
+    return FittedScene(scene, tuple(keys), faces, tuple(reports), tuple(meshes), tuple(tracks))
 
 
 def frame_state(fs: FittedScene, frame: int):
     """Positions, colours, normals of ``frame`` (normalised frame), and its :class:`FrameTime`."""
     ft = fs.scene.timeline.at(frame)
-    a, b = fs.keys[ft.segment], fs.keys[min(ft.segment + 1, len(fs.keys) - 1)]
-    pos, col, nor = blend(a, b, ft.u, place=False)
-    return pos, col, nor, ft
+    pos, col, nor = fs.player.state(ft.segment, ft.u)
+    return pos.copy(), col.copy(), nor.copy(), ft
 
 
 def write_gltf(path: Path, fs: FittedScene, fps: float = 24.0) -> Path:

@@ -23,6 +23,22 @@
     texture = "..."            # optional: bind a base-colour texture the file does not reference
     yaw = -90.0                # degrees about +Y applied before fitting (face the models the same way)
     [keyframe.fit]             # optional per-keyframe overrides of [fit] (same rows and cols)
+    parts = "materials"        # whole (default) | objects | materials | components (morph/parts.py)
+    [keyframe.rename]          # optional: pair this model's part "Body" with the others' "Skin"
+    Body = "Skin"
+
+    [parts]
+    pairing = "name"           # name | auto (by the overlap of normalised part frames)
+
+    [[part]]                   # optional, per canonical part name (morph/part_morph.py)
+    name = "Eyes"
+    start = 0.5                # part scenario: morphs during the second half of each segment
+    end = 1.0
+    parent = "Skin"            # its frame follows the Skin's (paper Fig. 9)
+    grow_from = "Skin"         # where it grows from in a model that lacks it
+    frame = "principal"        # bbox (default) | principal
+    rows = 32                  # its own lattice resolution (default: [fit])
+    cols = 64
 
 Relative paths are relative to the scene file's folder. Every key is validated: an unknown key, a wrong
 type or an out-of-range value is one line naming the file, the key and the problem.
@@ -39,6 +55,7 @@ from pathlib import Path
 from . import config
 from .errors import MorphInputError
 from .render_settings import CameraSpec, GroundSpec, LightSpec, MaterialSpec, RenderSpec, apply_quality, ENVIRONMENT_LIGHTS
+from .parts import SPLITS
 from .settings import FitSettings
 from .timeline import EASINGS, Timeline
 
@@ -49,6 +66,30 @@ class KeyframeSpec:
     texture: str | None = field(default=None, metadata={"doc": "base-colour texture to bind"})
     yaw: float = field(default=0.0, metadata={"doc": "rotation about +Y in degrees before fitting", "range": (-360.0, 360.0)})
     fit: dict = field(default_factory=dict, metadata={"doc": "overrides of [fit] for this keyframe"})
+    parts: str = field(default="whole", metadata={"doc": "split into parts by", "choices": SPLITS})
+    rename: dict = field(default_factory=dict, metadata={"doc": "this model's part name -> the name it pairs by"})
+
+
+@dataclass(frozen=True)
+class PartSpec:
+    name: str = field(metadata={"doc": "canonical part name (after rename)"})
+    start: float = field(default=0.0, metadata={"doc": "share of each segment when the part starts morphing", "range": (0.0, 1.0)})
+    end: float = field(default=1.0, metadata={"doc": "share of each segment when it is done", "range": (0.0, 1.0)})
+    parent: str | None = field(default=None, metadata={"doc": "part whose frame this part's frame follows"})
+    grow_from: str | None = field(default=None, metadata={"doc": "where a missing part grows from: this part's origin"})
+    frame: str = field(default="bbox", metadata={"doc": "coordinate frame", "choices": ("bbox", "principal")})
+    rows: int | None = field(default=None, metadata={"doc": "lattice rings of this part", "range": (2, 4096)})
+    cols: int | None = field(default=None, metadata={"doc": "points per ring of this part", "range": (3, 8192)})
+
+    def validate(self, where: str) -> None:
+        if self.end < self.start:
+            raise MorphInputError(f"{where}.end: {self.end} comes before start {self.start}")
+
+
+@dataclass(frozen=True)
+class PartsSpec:
+    pairing: str = field(default="name", metadata={"doc": "name: by part name (after rename); auto: by the overlap "
+                                                        "of normalised part frames", "choices": ("name", "auto")})
 
 
 @dataclass(frozen=True)
@@ -70,6 +111,8 @@ class SceneSpec:
     light: list[LightSpec] = field(default_factory=tuple, metadata={"doc": "lights (default: sky and key light)"})
     ground: GroundSpec = field(default_factory=GroundSpec, metadata={"doc": "ground plane"})
     material: MaterialSpec = field(default_factory=MaterialSpec, metadata={"doc": "surface material"})
+    parts: PartsSpec = field(default_factory=PartsSpec, metadata={"doc": "how parts are paired"})
+    part: list[PartSpec] = field(default_factory=tuple, metadata={"doc": "per-part timing, parent, frame, resolution"})
     keyframe: list[KeyframeSpec] = field(default_factory=tuple, metadata={"doc": "two or more models"})
 
 
@@ -88,6 +131,10 @@ class Scene:
     lights: tuple = ()
     ground: GroundSpec = GroundSpec()
     material: MaterialSpec = MaterialSpec()
+    splits: tuple = ()              # per keyframe: whole | objects | materials | components
+    renames: tuple = ()             # per keyframe: {part name in the model: canonical name}
+    part_specs: tuple = ()          # PartSpec per named part
+    pairing: str = "name"
 
 
 def _resolve(value: str, base: Path, where: str) -> Path:
@@ -140,8 +187,18 @@ def load_scene(path: str | Path) -> Scene:
         if not timeline.start <= k.frame <= timeline.last:
             raise MorphInputError(f"{where}: camera.key[{i}].frame: {k.frame} is outside the timeline "
                                   f"({timeline.start}-{timeline.last})")
+    names = [p.name for p in spec.part]
+    dup = [n for n in names if names.count(n) > 1]
+    if dup:
+        raise MorphInputError(f"{where}: part: {dup[0]!r} is listed twice")
+    for i, k in enumerate(spec.keyframe):
+        for old, new in k.rename.items():
+            if not isinstance(new, str):
+                raise MorphInputError(f"{where}: keyframe[{i}].rename.{old}: expected a part name, got {new!r}")
     return Scene(path, tuple(meshes), tuple(textures), tuple(yaws), tuple(fits), timeline, spec.render,
-                 spec.camera, tuple(lights), spec.ground, spec.material)
+                 spec.camera, tuple(lights), spec.ground, spec.material,
+                 tuple(k.parts for k in spec.keyframe), tuple(dict(k.rename) for k in spec.keyframe),
+                 tuple(spec.part), spec.parts.pairing)
 
 
 def parse_frames(spec: str | None, timeline: Timeline) -> list[int]:

@@ -32,6 +32,8 @@ def test_readme_examples_run(tmp_path, assets):
                            capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, (line, r.stderr)
     assert len(list((tmp_path / "paper_meshes" / "frames").glob("morph.*.ply"))) == 4
+    assert len(list((tmp_path / "parts_meshes" / "frames").glob("morph.*.ply"))) == 3
+    assert len(list((tmp_path / "parts_meshes" / "keyframes").glob("*.json"))) == 6 + 3 + 6   # one per part
     assert sorted(p.name for p in (tmp_path / "frames").glob("*.exr")) == ["paper.0012.exr", "paper.0013.exr"]
     assert (tmp_path / "frames" / ".morph" / "logs" / "paper.0013.json").is_file()
     for name in ("duck.lattice.npz", "duck_fit.glb", "duck_report.json", "spot_fit.ply", "vase_paper.json",

@@ -1,0 +1,83 @@
+"""Morph quality benchmark (issue: morph sequences), on the paper's duck -> triceratops pair at 64x128:
+
+* lattice triangles flipped in the in-between frames: a triangle is flipped when its geometric normal
+  points against the mean of its interpolated vertex normals; counted at the two keyframes and in every
+  in-between frame, reporting those flipped in some in-between frame but at neither end (target 0);
+* the jump at each swap (the keyframes show the original models): the largest distance between the
+  original and its approximation (fit report, % of the diagonal), and the rendered difference at the
+  swap (mean |RGB| and share of pixels off by more than 0.05, 256x192, 16 spp, same seed).
+
+    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_morph_quality.py
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ASSETS = Path(os.environ.get("MORPH_ASSETS", Path(__file__).resolve().parents[2] / "shared" / "meshes")).resolve()
+SCENE = f"""
+[fit]
+rows = 64
+cols = 128
+[timeline]
+frames_per_segment = 24
+[render]
+width = 256
+height = 192
+[[keyframe]]
+mesh = "{ASSETS}/khronos_duck/Duck.glb"
+yaw = -90.0
+[[keyframe]]
+mesh = "{ASSETS}/quaternius/Triceratops/Triceratops.obj"
+"""
+
+
+def flipped(pos, nor, faces) -> np.ndarray:
+    tri = pos[faces]
+    g = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return np.einsum("ij,ij->i", g, nor[faces].mean(axis=1)) < 0
+
+
+def main() -> None:
+    from morph.animate import frame_state
+    from render.sequence import run_demo
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = Path(tmp) / "duck_triceratops.toml"
+        scene.write_text(SCENE)
+        from morph.animate import fit_scene
+        from morph.scene_file import load_scene
+
+        fs = fit_scene(load_scene(scene))
+        tl = fs.scene.timeline
+        ends = []
+        for f in (tl.start, tl.last):
+            pos, _, nor, _ = frame_state(fs, f)
+            ends.append(flipped(pos, nor, fs.faces))
+        at_ends = ends[0] | ends[1]
+        during = np.zeros(len(fs.faces), bool)
+        worst = 0
+        for f in range(tl.start + 1, tl.last):
+            pos, _, nor, _ = frame_state(fs, f)
+            fl = flipped(pos, nor, fs.faces)
+            during |= fl
+            worst = max(worst, int(fl.sum()))
+        print(f"{len(fs.faces)} lattice triangles; flipped at the duck {int(ends[0].sum())}, at the triceratops "
+              f"{int(ends[1].sum())}; in some in-between frame {int(during.sum())} (most in one frame {worst}); "
+              f"flipped in between but at neither end: {int((during & ~at_ends).sum())} (target 0)")
+        res = run_demo(scene, Path(tmp) / "demo")
+        jumps = json.loads((Path(tmp) / "demo" / "swap_jumps.json").read_text())
+        for k, j in sorted(jumps.items()):
+            print(f"swap at keyframe {k} (frame {j['frame']}): largest distance original-approximation "
+                  f"{j['hausdorff_pct']:.2f}% of the diagonal; rendered difference {j['mean_abs_rgb']:.4f} mean |RGB|, "
+                  f"{100 * j['pixels_over_0.05']:.1f}% of pixels by > 0.05")
+        print(f"({res['frames']} frames rendered in {res['seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()

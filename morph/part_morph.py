@@ -1,0 +1,235 @@
+"""Morphing models part by part (paper sections 2 and 4, and its part scenarios, 5.2 (4)).
+
+Every keyframe model is split into parts (:func:`morph.parts.split_parts`); parts are paired across
+keyframes into **tracks**, one per canonical part name (names after ``[keyframe.rename]``, or paired
+automatically by the overlap of their normalised frames). Each part is fitted with its own lattice;
+its shape is kept in part-local coordinates of its frame (:class:`morph.parts.PartFrame`).
+
+Per frame, a track's shape, colours and normals are interpolated in part-local coordinates with the
+part's own timing (``[[part]] start/end``: the share of each segment during which it morphs), and
+placed by the interpolated frame (relative to its parent's, for a part with a ``parent``). Everything
+is in the keyframe models' normalised coordinates (each model centred on the bounding box of its
+lattices and scaled to unit diagonal), as for whole models.
+
+**Unequal part counts** (beyond the paper): a track missing from a keyframe grows out of, or shrinks
+into, a point there: at its own place in the neighbouring keyframe (normalised coordinates), or at the
+origin of the part named by ``grow_from``. Its scale goes linearly to 0 (the geometric rule cannot
+reach 0).
+
+Normals are interpolated in part-local coordinates, rotated by the frame and renormalised: cheap, smooth
+and consistent with the colours; recomputing them from the interpolated lattice would add a per-frame
+mesh pass for no visible gain at lattice resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import math
+
+import numpy as np
+
+from .parts import PartFrame, interpolate_frame, matrix_from_quat, quat_from_matrix, slerp
+
+GROWN_SCALE = 0.0
+_EYE = np.eye(3)
+
+
+@dataclass(frozen=True, eq=False)
+class PartTrack:
+    """One canonical part through the keyframes: per keyframe its local shape, colours, local normals,
+    frame and whether the model has it."""
+
+    name: str
+    faces: np.ndarray
+    local: tuple            # (n, 3) per keyframe
+    colors: tuple
+    normals: tuple          # local-frame normals per keyframe
+    frames: tuple           # PartFrame per keyframe (a point frame where absent)
+    present: tuple          # bool per keyframe
+    start: float = 0.0
+    end: float = 1.0
+    parent: int | None = None     # index of the parent track
+
+
+def part_time(track: PartTrack, u: float) -> float:
+    """The part's own progress through a segment, from the segment's eased time ``u``."""
+    if track.end <= track.start:
+        return 1.0 if u >= track.end else 0.0
+    return float(min(max((u - track.start) / (track.end - track.start), 0.0), 1.0))
+
+
+def _frame_at(tracks, i: int, segment: int, u: float, cache: dict) -> PartFrame:
+    if i in cache:
+        return cache[i]
+    tr = tracks[i]
+    a, b = segment, segment + 1
+    t = part_time(tr, u)
+    fa, fb = tr.frames[a], tr.frames[b]
+    p = tr.parent
+    if p is not None and all(tracks[p].present[k] for k in (a, b)) and all(tr.present[k] for k in (a, b)):
+        parent = _frame_at(tracks, p, segment, u, cache)
+        rel = interpolate_frame(fa.relative_to(tracks[p].frames[a]), fb.relative_to(tracks[p].frames[b]), t)
+        frame = parent.compose(rel)
+    elif tr.present[a] and tr.present[b]:
+        frame = interpolate_frame(fa, fb, t)
+    else:                                   # growing from / shrinking into a point: linear scale
+        q = slerp(quat_from_matrix(fa.rotation), quat_from_matrix(fb.rotation), t)
+        frame = PartFrame((1 - t) * fa.origin + t * fb.origin, matrix_from_quat(q), (1 - t) * fa.scale + t * fb.scale)
+    cache[i] = frame
+    return frame
+
+
+def _slerp4(q0, q1, t):
+    """:func:`morph.parts.slerp` on plain floats (the per-frame path: four numbers are cheaper in Python)."""
+    d = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
+    if d < 0.0:
+        q1, d = tuple(-x for x in q1), -d
+    if d > 1.0 - 1e-9:
+        q = [x + t * (y - x) for x, y in zip(q0, q1)]
+    else:
+        th = math.acos(min(d, 1.0))
+        s0, s1 = math.sin((1 - t) * th) / math.sin(th), math.sin(t * th) / math.sin(th)
+        q = [s0 * x + s1 * y for x, y in zip(q0, q1)]
+    n = math.sqrt(sum(x * x for x in q))
+    return tuple(x / n for x in q)
+
+
+def _matrix4(q):
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+class TrackPlayer:
+    """:func:`tracks_state` with everything a frame needs prepared once: per track and segment the
+    differences between the keyframes, the frames' quaternions and the frames relative to the parent;
+    output arrays are reused frame after frame (copy a result you keep). The frames are computed first
+    (a few microseconds per part), then the parts' arrays are filled. (Threads over the parts were
+    slower here: each part's arrays are too small to pay for the hand-over.)"""
+
+    def __init__(self, tracks):
+        self.tracks = list(tracks)
+        sizes = [len(t.local[0]) for t in self.tracks]
+        self.slices = [slice(o, o + n) for o, n in zip(np.cumsum([0] + sizes[:-1]), sizes)]
+        total = sum(sizes)
+        self.pos, self.col, self.nor = (np.empty((total, 3)) for _ in range(3))
+        self._tmp = [np.empty((n, 3)) for n in sizes]       # scratch per part
+        self._tmp4 = [np.empty((n, 4)) for n in sizes]
+        self._sq = [np.empty(n) for n in sizes]
+        self._m = [np.empty((4, 3)) for _ in sizes]
+        # local shapes in homogeneous coordinates, so the frame is applied by one matrix product
+        self.local4 = [[np.hstack([x, np.ones((len(x), 1))]) for x in t.local] for t in self.tracks]
+        unit = lambda n: n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)   # noqa: E731
+        self.delta = [[(self.local4[j][k + 1] - self.local4[j][k], t.colors[k + 1] - t.colors[k],
+                        t.normals[k + 1] - t.normals[k],
+                        1.0 - np.einsum("ij,ij->i", unit(t.normals[k]), unit(t.normals[k + 1])))
+                       for k in range(len(t.local) - 1)] for j, t in enumerate(self.tracks)]
+
+        self.quats = [[tuple(quat_from_matrix(f.rotation)) for f in t.frames]
+                      for t in self.tracks]
+        self.rel = []
+        for t in self.tracks:
+            per = []
+            for k in range(len(t.local) - 1):
+                p = t.parent
+                if p is not None and all(self.tracks[p].present[j] and t.present[j] for j in (k, k + 1)):
+                    ra = t.frames[k].relative_to(self.tracks[p].frames[k])
+                    rb = t.frames[k + 1].relative_to(self.tracks[p].frames[k + 1])
+                    per.append((ra, rb, tuple(quat_from_matrix(ra.rotation)), tuple(quat_from_matrix(rb.rotation))))
+                else:
+                    per.append(None)
+            self.rel.append(per)
+
+    def _frame(self, i: int, segment: int, u: float, cache: dict) -> PartFrame:
+        if i in cache:
+            return cache[i]
+        tr = self.tracks[i]
+        a, b = segment, segment + 1
+        t = part_time(tr, u)
+        rel = self.rel[i][a]
+        if rel is not None:
+            ra, rb, qa, qb = rel
+            parent = self._frame(tr.parent, segment, u, cache)
+            r = PartFrame((1 - t) * ra.origin + t * rb.origin, _matrix4(_slerp4(qa, qb, t)),
+                          ra.scale ** (1 - t) * rb.scale ** t)
+            frame = parent.compose(r)
+        else:
+            fa, fb = tr.frames[a], tr.frames[b]
+            qa, qb = self.quats[i][a], self.quats[i][b]
+            rot = fa.rotation if qa == qb else _matrix4(_slerp4(qa, qb, t))     # bbox frames do not turn
+            if tr.present[a] and tr.present[b]:
+                scale = fa.scale ** (1 - t) * fb.scale ** t
+            else:                               # growing from / shrinking into a point: linear scale
+                scale = (1 - t) * fa.scale + t * fb.scale
+            frame = PartFrame((1 - t) * fa.origin + t * fb.origin, rot, scale)
+        cache[i] = frame
+        return frame
+
+    def _fill(self, i: int, segment: int, t: float, frame: PartFrame) -> None:
+        tr = self.tracks[i]
+        sl = self.slices[i]
+        pos, col, nor = self.pos[sl], self.col[sl], self.nor[sl]
+        a, b = segment, min(segment + 1, len(tr.local) - 1)
+        rt = frame.rotation.T
+        turned = not (rt == _EYE).all()
+        m = self._m[i]                              # [[s R^T], [origin]]: placing is one product
+        m[:3] = frame.scale * rt
+        m[3] = frame.origin
+        if t == 0.0 or t == 1.0:
+            k = a if t == 0.0 else b
+            np.matmul(self.local4[i][k], m, out=pos)
+            col[:] = tr.colors[k]
+            if turned:
+                np.matmul(tr.normals[k], rt, out=nor)
+            else:
+                nor[:] = tr.normals[k]
+        else:
+            dl, dc, dn, one_minus_cos = self.delta[i][a]
+            tmp4, tmp, sq = self._tmp4[i], self._tmp[i], self._sq[i]
+            np.multiply(dl, t, out=tmp4)
+            tmp4 += self.local4[i][a]
+            np.matmul(tmp4, m, out=pos)
+            np.multiply(dc, t, out=col)
+            col += tr.colors[a]
+            if turned:
+                np.multiply(dn, t, out=tmp)
+                tmp += tr.normals[a]
+                np.matmul(tmp, rt, out=nor)
+            else:
+                np.multiply(dn, t, out=nor)
+                nor += tr.normals[a]
+            # |(1-t) na + t nb|^2 = 1 - 2 t (1-t) (1 - na.nb) for unit na, nb: renormalise from that
+            np.multiply(one_minus_cos, -2.0 * t * (1.0 - t), out=sq)
+            sq += 1.0
+            np.maximum(sq, 1e-24, out=sq)
+            np.sqrt(sq, out=sq)
+            nor /= sq[:, None]
+
+    def state(self, segment: int, u: float):
+        cache: dict = {}
+        jobs = []
+        for i, tr in enumerate(self.tracks):
+            last = segment + 1 >= len(tr.local)
+            t = 0.0 if last else part_time(tr, u)
+            frame = tr.frames[segment] if last else self._frame(i, segment, u, cache)
+            jobs.append((i, segment, t, frame))
+        for job in jobs:
+            self._fill(*job)
+        return self.pos, self.col, self.nor
+
+
+def tracks_state(tracks, segment: int, u: float):
+    """Concatenated positions, colours, normals of all tracks at eased time ``u`` of ``segment``
+    (new arrays; :class:`TrackPlayer` reuses its own)."""
+    pos, col, nor = TrackPlayer(tracks).state(segment, u)
+    return pos.copy(), col.copy(), nor.copy()
+
+
+def concatenated_faces(tracks) -> np.ndarray:
+    out, offset = [], 0
+    for tr in tracks:
+        out.append(tr.faces + offset)
+        offset += len(tr.local[0])
+    return np.concatenate(out)
