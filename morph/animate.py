@@ -221,6 +221,9 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
         allp = np.concatenate([lat.positions for lat in here.values()])
         lo, hi = allp.min(axis=0), allp.max(axis=0)
         norms.append((0.5 * (lo + hi), float(np.linalg.norm(hi - lo))))
+    from .lattice import lod_indices
+
+    lod = scene.render.lod
     tracks = []
     for n in names:
         spec = specs.get(n)
@@ -232,17 +235,19 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
                 continue
             lat = here[n]
             centre, scale = norms[k]
-            p = (lat.positions - centre) / scale
+            keep = lod_indices(lat.rows, lat.cols, lod)[0] if lod > 1 else slice(None)
+            p = (lat.positions[keep] - centre) / scale
             if len(names) == 1 and kind == "bbox":
                 frame = PartFrame(np.zeros(3), np.eye(3), 1.0)     # a whole model: its normalised frame
             else:
                 frame = frame_of(p, kind)
-            per.append((frame.to_local(p), lat.colors, lat.normals @ frame.rotation, frame, lat))
+            per.append((frame.to_local(p), lat.colors[keep], lat.normals[keep] @ frame.rotation, frame, lat))
         shapes = [x for x in per if x is not None]
         res = {(x[4].rows, x[4].cols) for x in shapes}
         if len(res) > 1:
             raise MorphInputError(f"{where}: part {n!r}: lattices of different resolutions {sorted(res)} cannot be paired")
-        faces = shapes[0][4].faces
+        r0, c0 = shapes[0][4].rows, shapes[0][4].cols
+        faces = lattice_faces(*lod_indices(r0, c0, lod)[1:]) if lod > 1 else shapes[0][4].faces
         local, colors, normals, frames, present = [], [], [], [], []
         for k, x in enumerate(per):
             if x is not None:

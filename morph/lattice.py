@@ -186,6 +186,16 @@ def lattice_faces(rows: int, cols: int) -> np.ndarray:
     return faces
 
 
+def lod_indices(rows: int, cols: int, level: int) -> tuple[np.ndarray, int, int]:
+    """Level of detail (paper 5.2 (3)): the same fit on a coarser lattice, every ``level``-th ring
+    (the last ring kept) and every ``level``-th point of a ring. Returns the flat indices of the
+    points kept (poles last, in lattice order) and the coarse ``rows``, ``cols``."""
+    rings = sorted(set(range(0, rows, level)) | {rows - 1})
+    cs = list(range(0, cols, level))
+    idx = np.array([r * cols + c for r in rings for c in cs] + [rows * cols, rows * cols + 1], dtype=np.int64)
+    return idx, len(rings), len(cs)
+
+
 @lru_cache(maxsize=32)
 def lattice_edges(rows: int, cols: int) -> np.ndarray:
     """Unique undirected edges ``(e, 2)`` of the lattice graph."""

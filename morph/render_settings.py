@@ -14,6 +14,8 @@ Pure data and arithmetic (no Mitsuba): :mod:`render.scene_dict` turns these into
     denoise = "layer"          # layer | replace | off
     shutter = 0.0              # motion blur: open shutter as a fraction of a frame (0.5 = 180 degrees); 0 = off
     subframes = 8              # sub-frame renders averaged when shutter > 0 (spp split between them)
+    lod = 1                    # level of detail: every lod-th ring and point of the lattices (also animate)
+    dissolve = 0               # frames around each keyframe that cross-fade original and approximation
 
     [camera]
     model = "perspective"      # perspective | thinlens (depth of field)
@@ -94,6 +96,11 @@ class RenderSpec:
         "choices": ("off", "layer", "replace")})
     shutter: float = field(default=0.0, metadata={"doc": "motion blur: shutter open, fraction of a frame", "range": (0.0, 1.0)})
     subframes: int = field(default=4, metadata={"doc": "sub-frames averaged for motion blur", "range": (1, 256)})
+    lod: int = field(default=1, metadata={"doc": "level of detail: every lod-th ring and point of the fitted "
+                                                 "lattices (1 = all; also for morph animate)", "range": (1, 64)})
+    dissolve: int = field(default=0, metadata={"doc": "frames on each side of a keyframe's hold that cross-fade "
+                                                      "between the original and the approximation (0 = a cut)",
+                                               "range": (0, 1000)})
 
     def validate(self, where: str) -> None:
         if self.shutter > 0 and self.subframes > self.spp:

@@ -104,7 +104,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     from .mitsuba_scene import MorphRenderer, ShownState, check_environment_maps
     from .passes import write_frame_exr
     from .scene_dict import scene_camera
-    from .shots import centre_state, check_camera_outside, frame_states
+    from .shots import blend_passes, centre_state, check_camera_outside, dissolve_weight, frame_states
 
     stop = stop or (lambda: None)
     started = time.time()
@@ -160,7 +160,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     settings = {"width": r.width, "height": r.height, "spp": r.spp, "quality": r.quality, "integrator": "path",
                 "max_depth": r.max_depth, "filter": "box", "compression": r.compression, "denoise": r.denoise,
                 "shutter": r.shutter, "subframes": r.subframes if r.shutter > 0 else 1,
-                "camera": scene.camera.model, "lights": [light.type for light in scene.lights] or ["default"],
+                "lod": r.lod, "dissolve": r.dissolve, "camera": scene.camera.model, "lights": [light.type for light in scene.lights] or ["default"],
                 "material": scene.material.params()}
     software = backend.versions()
     ids = ",".join(f"{k}={v}" for k, v in renderer.id_names().items())
@@ -175,6 +175,14 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
             states, centre, ft = frame_states(fs, f)
             pos, nor, col = centre.positions, centre.normals, centre.colors
             passes = renderer.render_passes(states, f, r.spp, centre, stop=stop)
+            dk, dw = dissolve_weight(scene.timeline, f, r.dissolve)
+            shows = "original" if ft.keyframe is not None else "lattice"
+            if dk is not None and ft.keyframe is None:
+                # a dissolve: the same frame with the original of keyframe dk, mixed in
+                orig = [ShownState(None, None, None, dk, s.camera) for s in states]
+                other = renderer.render_passes(orig, f, r.spp, ShownState(None, None, None, dk, centre.camera), stop=stop)
+                passes = blend_passes(passes, other, dw)
+                shows = f"dissolve {dw:.3f} of the original of keyframe {dk}"
             timings["render_s"] = time.perf_counter() - tf
             if r.denoise != "off":
                 td = time.perf_counter()
@@ -194,7 +202,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
                                       "hausdorff_pct": fs.reports[ft.keyframe]["distance"]["hausdorff_pct"]}
             header = {"morph:frame": f, "morph:time": float(ft.morph_time), "morph:scene": str(scene_path),
                       "morph:scene_sha256": scene_sha, "morph:fingerprint": fingerprint,
-                      "morph:shows": "original" if ft.keyframe is not None else "lattice",
+                      "morph:shows": shows,
                       "morph:ids": ids, "morph:software": software, "morph:render": settings,
                       "morph:render_seconds": float(seconds)}
             stop()

@@ -7,6 +7,10 @@ frame's samples split between them and distinct seeds, and averaged (:meth:`Morp
 Between two frames the lattice moves linearly (as with per-frame vertex motion in other renderers);
 the camera follows its own keys and orbit at the exact sub-frame time. A frame that shows an original
 model (keyframes, holds) keeps it still through the shutter; only the camera moves.
+
+Swaps: a keyframe's hold shows its original model (paper section 2); with ``[render] dissolve = N``
+the N frames on each side cross-fade between the original and the approximation instead of cutting
+(:func:`dissolve_weight`): both are rendered with the frame's seed and mixed.
 """
 
 from __future__ import annotations
@@ -87,3 +91,28 @@ def check_camera_outside(fs: FittedScene, frames: list[int], originals) -> None:
                 else "the morphing model"
             raise MorphInputError(f"{fs.scene.path}: camera: at frame {f} the camera "
                                   f"{np.round(s.camera.eye, 3).tolist()} is inside {shown}")
+
+
+def dissolve_weight(timeline, frame: int, frames: int):
+    """``(keyframe, weight)`` of the original model in a dissolve of ``frames`` frames on each side of a
+    keyframe's hold: 1 in the hold, falling linearly to 0 over the dissolve; ``(None, 0.0)`` outside."""
+    if frames <= 0:
+        return None, 0.0
+    block = timeline.hold + timeline.frames_per_segment - 1
+    best = (None, 0.0)
+    for k in range(timeline.keyframes):
+        h0 = timeline.start + k * block
+        h1 = h0 + timeline.hold - 1
+        d = h0 - frame if frame < h0 else frame - h1 if frame > h1 else 0
+        w = 1.0 - d / (frames + 1)
+        if w > best[1]:
+            best = (k, w)
+    return best if best[1] > 0 else (None, 0.0)
+
+
+def blend_passes(lattice: dict, original: dict, w: float) -> dict:
+    """A dissolve: the passes mixed, ``w`` of the original; ids and depth from whichever dominates."""
+    out = {k: (1 - w) * lattice[k] + w * original[k] for k in ("rgba", "albedo", "normal", "position")}
+    pick = original if w >= 0.5 else lattice
+    out["id"], out["Z"] = pick["id"], pick["Z"]
+    return out

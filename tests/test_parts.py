@@ -215,3 +215,48 @@ def test_bad_part_settings(tmp_path, assets, morph_cli, parts, rename, message):
     assert r.returncode == 2, r.stderr
     assert message in r.stderr.strip().splitlines()[-1], r.stderr
     assert not list((tmp_path / "out").glob("frames/*.ply"))
+
+
+def test_level_of_detail_is_the_same_fit_on_a_coarser_lattice(tmp_path, assets):
+    import os
+
+    from morph.animate import fit_scene
+    from morph.lattice import lod_indices
+    from morph.scene_file import load_scene
+
+    os.environ.setdefault("MORPH_ASSETS", str(assets))
+    text = ('[fit]\nrows = 32\ncols = 64\n[timeline]\nframes_per_segment = 4\n[render]\nlod = {lod}\n'
+            f'[[keyframe]]\nmesh = "{assets}/keenan_crane/spot/spot_control_mesh.obj"\n'
+            f'[[keyframe]]\nmesh = "{assets}/odedstein_meshes/penguin/penguin_control_mesh.obj"\n')
+    full, coarse = tmp_path / "full.toml", tmp_path / "coarse.toml"
+    full.write_text(text.format(lod=1))
+    coarse.write_text(text.format(lod=2))
+    a, b = fit_scene(load_scene(full)), fit_scene(load_scene(coarse))
+    idx, rows, cols = lod_indices(32, 64, 2)
+    assert (rows, cols) == (17, 32) and len(b.faces) == 2 * rows * cols
+    assert len(b.keys[0].local) == rows * cols + 2
+    for k in range(2):                                     # the same points, fewer of them
+        assert np.allclose(b.keys[k].local, a.keys[k].local[idx], atol=1e-12)
+    tri = b.keys[0].local[b.faces]
+    assert (np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) > 0).mean() > 0.99
+
+
+def test_dissolve_weights_and_blend():
+    from morph.timeline import Timeline
+    from render.shots import blend_passes, dissolve_weight
+
+    tl = Timeline(3, 8, 2)                 # holds 1-2, 10-11, 19-20
+    got = {f: dissolve_weight(tl, f, 2) for f in range(1, tl.last + 1)}
+    assert got[1] == (0, 1.0) and got[2] == (0, 1.0)
+    assert got[3][0] == 0 and np.isclose(got[3][1], 2 / 3) and np.isclose(got[4][1], 1 / 3)
+    assert got[5] == (None, 0.0) and got[7] == (None, 0.0)
+    assert got[8][0] == 1 and np.isclose(got[8][1], 1 / 3) and np.isclose(got[9][1], 2 / 3)
+    assert got[10] == (1, 1.0) and np.isclose(got[12][1], 2 / 3) and np.isclose(got[13][1], 1 / 3)
+    assert dissolve_weight(tl, 4, 0) == (None, 0.0)
+    a = {k: np.zeros((2, 2, 4 if k == "rgba" else 3)) for k in ("rgba", "albedo", "normal", "position")}
+    b = {k: np.ones_like(v) for k, v in a.items()}
+    a.update(id=np.zeros((2, 2)), Z=np.full((2, 2), 5.0))
+    b.update(id=np.ones((2, 2)), Z=np.full((2, 2), 2.0))
+    m = blend_passes(a, b, 0.25)
+    assert np.allclose(m["rgba"], 0.25) and (m["id"] == 0).all() and (m["Z"] == 5.0).all()
+    assert (blend_passes(a, b, 0.75)["id"] == 1).all()

@@ -221,3 +221,23 @@ def test_camera_lights_material_motion_blur(tmp_path, assets, morph_cli):
     # the orbit and the field of view animate: frames 2 and 3 see the model at different places
     a2, _ = _channels(tmp_path / "a" / "f.0002.exr")
     assert (a2["id"] != a["id"]).mean() > 0.01
+
+
+def test_dissolve_frames_are_marked_and_between_the_two(tmp_path, assets, morph_cli):
+    env = {"MORPH_ASSETS": str(assets)}
+    cut, fade = tmp_path / "cut.toml", tmp_path / "fade.toml"
+    cut.write_text(SCENE.format(compression="zip").replace("spp = 4", 'spp = 128\ndenoise = "off"'))
+    fade.write_text(SCENE.format(compression="zip").replace("spp = 4", 'spp = 128\ndenoise = "off"\ndissolve = 1'))
+    for name, scene in (("cut", cut), ("fade", fade)):
+        r = morph_cli("render", scene, "--frames", "1-2", "-o", tmp_path / name / "f.####.exr", env=env)
+        assert r.returncode == 0, r.stderr
+    c1, _ = _channels(tmp_path / "cut" / "f.0001.exr")      # the original (keyframe 0)
+    c2, _ = _channels(tmp_path / "cut" / "f.0002.exr")      # the approximation
+    d2, header = _channels(tmp_path / "fade" / "f.0002.exr")
+    assert header["morph:shows"] == "dissolve 0.500 of the original of keyframe 0"
+    rgb = lambda ch: np.stack([ch["R"], ch["G"], ch["B"]], -1).astype(np.float32)   # noqa: E731
+    # the cross-fade is the mean of the approximation and the original (rendered from the same frame)
+    differs = np.abs(rgb(c2) - rgb(c1)).max(axis=2) > 0.05
+    assert differs.mean() > 0.01
+    mid = 0.5 * (rgb(c2) + rgb(c1))
+    assert np.abs(rgb(d2) - mid)[differs].mean() < 0.5 * np.abs(rgb(d2) - rgb(c2))[differs].mean()
