@@ -41,6 +41,7 @@ class FittedScene:
     reports: tuple         # fit report per keyframe (None where not measured)
     meshes: tuple = ()     # the source models as fitted (after yaw), for swapping in the originals
     tracks: tuple = ()     # PartTrack per canonical part (morph.part_morph)
+    textures: tuple = ()   # texture morph: linear (h, w, 3) per keyframe in the lattice's layout
 
     @cached_property
     def player(self):
@@ -247,7 +248,8 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
         if len(res) > 1:
             raise MorphInputError(f"{where}: part {n!r}: lattices of different resolutions {sorted(res)} cannot be paired")
         r0, c0 = shapes[0][4].rows, shapes[0][4].cols
-        faces = lattice_faces(*lod_indices(r0, c0, lod)[1:]) if lod > 1 else shapes[0][4].faces
+        grid = lod_indices(r0, c0, lod)[1:] if lod > 1 else (r0, c0)
+        faces = lattice_faces(*grid)
         local, colors, normals, frames, present = [], [], [], [], []
         for k, x in enumerate(per):
             if x is not None:
@@ -263,7 +265,8 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
             local.append(y[0]), colors.append(y[1]), normals.append(y[2]), present.append(False)
             frames.append(PartFrame(origin, y[3].rotation, GROWN_SCALE))
         tracks.append(PartTrack(n, faces, tuple(local), tuple(colors), tuple(normals), tuple(frames), tuple(present),
-                                0.0 if spec is None else spec.start, 1.0 if spec is None else spec.end, None))
+                                0.0 if spec is None else spec.start, 1.0 if spec is None else spec.end, None,
+                                tuple(grid)))
     index = {t.name: i for i, t in enumerate(tracks)}
     tracks = [replace(t, parent=index.get(specs[t.name].parent) if t.name in specs and specs[t.name].parent else None)
               for t in tracks]
@@ -273,7 +276,31 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
         seg, u = (k, 0.0) if k < len(lattices) - 1 else (k - 1, 1.0)
         pos, col, nor = tracks_state(tracks, seg, u)
         keys.append(Keyframe(pos, col, nor, norms[k][0], norms[k][1]))
-    return FittedScene(scene, tuple(keys), faces, tuple(reports), tuple(meshes), tuple(tracks))
+    textures = ()
+    size = scene.render.texture_size
+    if size:
+        if len(tracks) != 1:
+            raise MorphInputError(f"{where}: render.texture_size: the texture morph needs whole models "
+                                  f"(one part each); this scene has {len(tracks)} parts")
+        from .texture_morph import resample_texture
+        textures = []
+        for k, here in enumerate(lattices):
+            lat = next(iter(here.values()))
+            textures.append(resample_texture(meshes[k], lat.positions, lat.rows, lat.cols, size, max(size // 2, 1)))
+            progress(f"[texture {k + 1}/{len(lattices)}] {scene.meshes[k].name}: {size}x{max(size // 2, 1)} texels")
+    return FittedScene(scene, tuple(keys), faces, tuple(reports), tuple(meshes), tuple(tracks), tuple(textures))
+
+
+def texture_state(fs: FittedScene, frame: int):
+    """The texture-morph image of ``frame``: the keyframes' textures cross-blended (None without)."""
+    if not fs.textures:
+        return None
+    from .part_morph import part_time
+
+    ft = fs.scene.timeline.at(frame)
+    b = min(ft.segment + 1, len(fs.textures) - 1)
+    t = part_time(fs.tracks[0], ft.u) if b != ft.segment else 0.0
+    return (1 - t) * fs.textures[ft.segment] + t * fs.textures[b]
 
 
 def frame_state(fs: FittedScene, frame: int):

@@ -50,6 +50,7 @@ class PartTrack:
     start: float = 0.0
     end: float = 1.0
     parent: int | None = None     # index of the parent track
+    grid: tuple = ()              # (rows, cols) of its lattice
 
 
 def part_time(track: PartTrack, u: float) -> float:

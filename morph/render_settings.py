@@ -14,6 +14,7 @@ Pure data and arithmetic (no Mitsuba): :mod:`render.scene_dict` turns these into
     denoise = "layer"          # layer | replace | off
     shutter = 0.0              # motion blur: open shutter as a fraction of a frame (0.5 = 180 degrees); 0 = off
     subframes = 8              # sub-frame renders averaged when shutter > 0 (spp split between them)
+    texture_size = 512         # texture morph: 512x256 texels per keyframe cross-blend (0 = vertex colours)
     lod = 1                    # level of detail: every lod-th ring and point of the lattices (also animate)
     dissolve = 0               # frames around each keyframe that cross-fade original and approximation
 
@@ -96,6 +97,9 @@ class RenderSpec:
         "choices": ("off", "layer", "replace")})
     shutter: float = field(default=0.0, metadata={"doc": "motion blur: shutter open, fraction of a frame", "range": (0.0, 1.0)})
     subframes: int = field(default=4, metadata={"doc": "sub-frames averaged for motion blur", "range": (1, 256)})
+    texture_size: int = field(default=0, metadata={"doc": "texture morph: width of each keyframe's texture in the "
+                                                          "lattice's layout (height = width / 2); 0 = vertex colours",
+                                                   "range": (0, 8192)})
     lod: int = field(default=1, metadata={"doc": "level of detail: every lod-th ring and point of the fitted "
                                                  "lattices (1 = all; also for morph animate)", "range": (1, 64)})
     dissolve: int = field(default=0, metadata={"doc": "frames on each side of a keyframe's hold that cross-fade "

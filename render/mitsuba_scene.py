@@ -50,6 +50,7 @@ class ShownState:
     colors: np.ndarray | None
     original: int | None = None
     camera: CameraState | None = None
+    texture: np.ndarray | None = None     # linear (h, w, 3) in the lattice's layout (texture morph)
 
 
 def _transforms(mi, d):
@@ -86,7 +87,7 @@ class MorphRenderer:
 
     def __init__(self, faces: np.ndarray, n_vertices: int, camera: dict, ground_y: float,
                  originals: list[OriginalMesh] | tuple = (), lights=DEFAULT_LIGHTS, ground: GroundSpec = GroundSpec(),
-                 material: MaterialSpec = MaterialSpec(), max_depth: int = 6):
+                 material: MaterialSpec = MaterialSpec(), max_depth: int = 6, uv_layout=None):
         mi, dr = backend.load()
         self.mi, self.dr = mi, dr
         self.eye, self.target = np.array(camera["to_world"][1]), np.array(camera["to_world"][2])
@@ -96,7 +97,14 @@ class MorphRenderer:
         self._pixel_uv = None
         check_environment_maps(lights)
         d = _transforms(mi, morph_scene(camera, ground_y, lights, ground, max_depth))
-        d["morph"] = self._mesh("morph", faces, n_vertices, None, vertex_color=True)
+        # uv_layout = (index, faces, uv, texture): the lattice's UV-mapped twin carries a morphing texture
+        # (morph.texture_morph); its vertices are gathered from the lattice's through ``index``
+        self.uv_index = None
+        if uv_layout is None:
+            d["morph"] = self._mesh("morph", faces, n_vertices, None, vertex_color=True)
+        else:
+            self.uv_index, uv_faces, uv, texture = uv_layout
+            d["morph"] = self._uv_mesh("morph", uv_faces, uv, texture)
         self.originals = list(originals)
         for i, o in enumerate(self.originals):
             name = f"original{i}"
@@ -119,6 +127,19 @@ class MorphRenderer:
         if self.thinlens:
             self.params["sensor.focus_distance"] = float(cam.focus_distance)
         self.eye, self.target = np.asarray(cam.eye, float), np.asarray(cam.target, float)
+
+    def _uv_mesh(self, name, faces, uv, texture):
+        mi = self.mi
+        props = mi.Properties()
+        base = {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(texture, dtype=np.float32)), "raw": True,
+                "filter_type": "bilinear", "wrap_mode": "clamp"}
+        props["bsdf"] = mi.load_dict(principled(base, self.material))
+        mesh = mi.Mesh(name, len(uv), len(faces), has_vertex_normals=True, has_vertex_texcoords=True, props=props)
+        params = mi.traverse(mesh)
+        params["faces"] = mi.UInt32(_flat(faces, np.uint32))
+        params["vertex_texcoords"] = mi.Float(_flat(uv))
+        params.update()
+        return mesh
 
     def _mesh(self, name, faces, n_vertices, original, vertex_color):
         mi = self.mi
@@ -169,7 +190,12 @@ class MorphRenderer:
         p = self.params
         if state.camera is not None:
             self.set_camera(state.camera)
-        if state.original is None:
+        if state.original is None and self.uv_index is not None:
+            p["morph.vertex_positions"] = mi.Float(_flat(state.positions[self.uv_index]))
+            p["morph.vertex_normals"] = mi.Float(_flat(state.normals[self.uv_index]))
+            if state.texture is not None:
+                p["morph.bsdf.base_color.data"] = mi.TensorXf(np.ascontiguousarray(state.texture, dtype=np.float32))
+        elif state.original is None:
             p["morph.vertex_positions"] = mi.Float(_flat(state.positions))
             p["morph.vertex_normals"] = mi.Float(_flat(state.normals))
             p["morph.vertex_color"] = mi.Float(_flat(np.clip(state.colors, 0, 1)))

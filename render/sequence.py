@@ -154,13 +154,17 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     camera = scene_camera(scene.camera, first.camera, r.width, r.height, r.spp)
     ground = min(float(k.local[:, 1].min()) for k in fs.keys)
     tp = time.perf_counter()
+    uv_layout = None
+    if fs.textures:                     # texture morph: the lattice's UV-mapped twin with the blended texture
+        from morph.texture_morph import uv_mesh
+        uv_layout = (*uv_mesh(*fs.tracks[0].grid), first.texture)
     renderer = MorphRenderer(fs.faces, len(fs.keys[0].local), camera, ground, originals, scene.lights,
-                             scene.ground, scene.material, r.max_depth)
+                             scene.ground, scene.material, r.max_depth, uv_layout)
     phases["scene_load_s"] = time.perf_counter() - tp
     settings = {"width": r.width, "height": r.height, "spp": r.spp, "quality": r.quality, "integrator": "path",
                 "max_depth": r.max_depth, "filter": "box", "compression": r.compression, "denoise": r.denoise,
                 "shutter": r.shutter, "subframes": r.subframes if r.shutter > 0 else 1,
-                "lod": r.lod, "dissolve": r.dissolve, "camera": scene.camera.model, "lights": [light.type for light in scene.lights] or ["default"],
+                "lod": r.lod, "dissolve": r.dissolve, "texture_size": r.texture_size, "camera": scene.camera.model, "lights": [light.type for light in scene.lights] or ["default"],
                 "material": scene.material.params()}
     software = backend.versions()
     ids = ",".join(f"{k}={v}" for k, v in renderer.id_names().items())
@@ -195,7 +199,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
             seconds = time.perf_counter() - tf
             if extras_dir is not None and ft.keyframe is not None and ft.keyframe not in jumps:
                 # the jump the swap causes: the same frame with the approximation instead, same seed
-                approx = renderer.render_frame([ShownState(pos, nor, col, None, centre.camera)], f, r.spp)
+                approx = renderer.render_frame([ShownState(pos, nor, col, None, centre.camera, centre.texture)], f, r.spp)
                 diff = np.abs(approx[..., :3] - passes["rgba"][..., :3]).max(axis=2)
                 jumps[ft.keyframe] = {"frame": f, "mean_abs_rgb": float(diff.mean()),
                                       "pixels_over_0.05": float((diff > 0.05).mean()),

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from morph.animate import FittedScene, frame_state
+from morph.animate import FittedScene, frame_state, texture_state
 from morph.errors import MorphInputError
 from morph.render_settings import camera_at
 from morph.winding import winding_number
@@ -51,7 +51,8 @@ def _lattice_at(fs: FittedScene, t: float):
 def centre_state(fs: FittedScene, frame: int):
     pos, col, nor, ft = frame_state(fs, frame)
     tl = fs.scene.timeline
-    return ShownState(pos, nor, col, ft.keyframe, camera_at(fs.scene.camera, frame, tl.frame_count, tl.start)), ft
+    return ShownState(pos, nor, col, ft.keyframe, camera_at(fs.scene.camera, frame, tl.frame_count, tl.start),
+                      texture_state(fs, frame)), ft
 
 
 def frame_states(fs: FittedScene, frame: int):
@@ -71,7 +72,7 @@ def frame_states(fs: FittedScene, frame: int):
             states.append(ShownState(pos, nor, col, ft.keyframe, cam))
         else:
             p, nn, c = _lattice_at(fs, t)
-            states.append(ShownState(p, nn, c, None, cam))
+            states.append(ShownState(p, nn, c, None, cam, centre.texture))
     return states, centre, ft
 
 
