@@ -160,7 +160,9 @@ def test_kill_9_then_resume(tmp_path, assets):
     assert f"{len(first)} of 6 frames already complete" in stderr
     assert temporaries(out) == []
     logs = {q.stem: json.loads(q.read_text()) for q in (out / ".morph" / "logs").glob("*.json")}
-    assert all(logs[f"f.{i:04d}"]["status"] == "done" for i in range(1, 7))
+    for i in range(1, 7):        # the rerun's frames are "done"; the killed run's are "done", or "skipped"
+        name = f"f.{i:04d}"     # when the kill fell between a frame's rename and its log
+        assert logs[name]["status"] in (("done", "skipped") if f"{name}.exr" in first else ("done",)), logs[name]
     assert {"host", "pid", "argv", "timings", "fingerprint"} <= set(logs["f.0006"])
     # a frame of another job version is redone: change the scene, frame 1 is rendered again
     scene.write_text(scene.read_text().replace("spp = 64", "spp = 32"))
