@@ -16,7 +16,10 @@ into, a point there: at its own place in the neighbouring keyframe (normalised c
 origin of the part named by ``grow_from``. Its scale goes linearly to 0 (the geometric rule cannot
 reach 0).
 
-Normals are interpolated in part-local coordinates, rotated by the frame and renormalised: cheap, smooth
+Positions are float64 (the keyframes come back exactly); colours and normals float32, which is what
+the renderer and the files keep. Normals are interpolated in part-local coordinates, rotated by the
+frame and renormalised (the length of a blend of two unit vectors is known from their dot product,
+kept per point): cheap, smooth
 and consistent with the colours; recomputing them from the interpolated lattice would add a per-frame
 mesh pass for no visible gain at lattice resolution.
 """
@@ -115,17 +118,23 @@ class TrackPlayer:
         sizes = [len(t.local[0]) for t in self.tracks]
         self.slices = [slice(o, o + n) for o, n in zip(np.cumsum([0] + sizes[:-1]), sizes)]
         total = sum(sizes)
-        self.pos, self.col, self.nor = (np.empty((total, 3)) for _ in range(3))
-        self._tmp = [np.empty((n, 3)) for n in sizes]       # scratch per part
+        # positions in float64 (exact keyframes); colours and normals in float32 (what renderers and files keep)
+        self.pos = np.empty((total, 3))
+        self.col, self.nor = np.empty((total, 3), np.float32), np.empty((total, 3), np.float32)
+        f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)   # noqa: E731
+        self.colors = [[f32(c) for c in t.colors] for t in self.tracks]
+        self.normals = [[f32(n) for n in t.normals] for t in self.tracks]
+        self._tmp = [np.empty((n, 3), np.float32) for n in sizes]       # scratch per part
         self._tmp4 = [np.empty((n, 4)) for n in sizes]
-        self._sq = [np.empty(n) for n in sizes]
+        self._sq = [np.empty(n, np.float32) for n in sizes]
         self._m = [np.empty((4, 3)) for _ in sizes]
         # local shapes in homogeneous coordinates, so the frame is applied by one matrix product
         self.local4 = [[np.hstack([x, np.ones((len(x), 1))]) for x in t.local] for t in self.tracks]
         unit = lambda n: n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)   # noqa: E731
-        self.delta = [[(self.local4[j][k + 1] - self.local4[j][k], t.colors[k + 1] - t.colors[k],
-                        t.normals[k + 1] - t.normals[k],
-                        1.0 - np.einsum("ij,ij->i", unit(t.normals[k]), unit(t.normals[k + 1])))
+        self.delta = [[(self.local4[j][k + 1] - self.local4[j][k],
+                        np.ascontiguousarray(t.colors[k + 1] - t.colors[k], dtype=np.float32),
+                        f32(t.normals[k + 1] - t.normals[k]),
+                        f32(1.0 - np.einsum("ij,ij->i", unit(t.normals[k]), unit(t.normals[k + 1]))))
                        for k in range(len(t.local) - 1)] for j, t in enumerate(self.tracks)]
 
         self.quats = [[tuple(quat_from_matrix(f.rotation)) for f in t.frames]
@@ -181,30 +190,31 @@ class TrackPlayer:
         if t == 0.0 or t == 1.0:
             k = a if t == 0.0 else b
             np.matmul(self.local4[i][k], m, out=pos)
-            col[:] = tr.colors[k]
+            col[:] = self.colors[i][k]
             if turned:
-                np.matmul(tr.normals[k], rt, out=nor)
+                np.matmul(self.normals[i][k], rt.astype(np.float32), out=nor)
             else:
-                nor[:] = tr.normals[k]
+                nor[:] = self.normals[i][k]
         else:
             dl, dc, dn, one_minus_cos = self.delta[i][a]
             tmp4, tmp, sq = self._tmp4[i], self._tmp[i], self._sq[i]
             np.multiply(dl, t, out=tmp4)
             tmp4 += self.local4[i][a]
             np.matmul(tmp4, m, out=pos)
-            np.multiply(dc, t, out=col)
-            col += tr.colors[a]
+            np.multiply(dc, np.float32(t), out=col)
+            col += self.colors[i][a]
+            t32 = np.float32(t)
             if turned:
-                np.multiply(dn, t, out=tmp)
-                tmp += tr.normals[a]
-                np.matmul(tmp, rt, out=nor)
+                np.multiply(dn, t32, out=tmp)
+                tmp += self.normals[i][a]
+                np.matmul(tmp, rt.astype(np.float32), out=nor)
             else:
-                np.multiply(dn, t, out=nor)
-                nor += tr.normals[a]
+                np.multiply(dn, t32, out=nor)
+                nor += self.normals[i][a]
             # |(1-t) na + t nb|^2 = 1 - 2 t (1-t) (1 - na.nb) for unit na, nb: renormalise from that
-            np.multiply(one_minus_cos, -2.0 * t * (1.0 - t), out=sq)
-            sq += 1.0
-            np.maximum(sq, 1e-24, out=sq)
+            np.multiply(one_minus_cos, np.float32(-2.0 * t * (1.0 - t)), out=sq)
+            sq += np.float32(1.0)
+            np.maximum(sq, np.float32(1e-24), out=sq)
             np.sqrt(sq, out=sq)
             nor /= sq[:, None]
 
@@ -222,8 +232,8 @@ class TrackPlayer:
 
 
 def tracks_state(tracks, segment: int, u: float):
-    """Concatenated positions, colours, normals of all tracks at eased time ``u`` of ``segment``
-    (new arrays; :class:`TrackPlayer` reuses its own)."""
+    """Concatenated positions (float64), colours and normals (float32) of all tracks at eased time ``u``
+    of ``segment`` (new arrays; :class:`TrackPlayer` reuses its own)."""
     pos, col, nor = TrackPlayer(tracks).state(segment, u)
     return pos.copy(), col.copy(), nor.copy()
 
