@@ -8,7 +8,9 @@ Outputs in the output folder:
   morph target per further keyframe (the lattices share topology, which is what morph targets need),
   and an animation of the morph weights that plays the whole timeline at ``fps``. Colours are those of
   the first keyframe (glTF morph targets cannot carry colours portably);
-* ``keyframes/NN_name.json``: the fit report of each keyframe.
+* ``keyframes/NN_name.json``: the fit report of each keyframe;
+* with ``--usd NAME.usdc``: a USD file with the points, normals and colours time-sampled per frame
+  (:mod:`morph.usd_export`).
 
 Shapes are interpolated in each keyframe's normalised frame (:mod:`morph.interpolate`), so models of
 very different sizes morph into each other at one scale.
@@ -331,8 +333,10 @@ def write_gltf(path: Path, fs: FittedScene, fps: float = 24.0) -> Path:
     return atomic_write(path, b.write)
 
 
-def animate(scene: Scene, frames: list[int], out_dir: str | Path) -> dict:
+def animate(scene: Scene, frames: list[int], out_dir: str | Path, usd: str | None = None) -> dict:
     out = Path(out_dir)
+    if usd is not None and Path(usd).suffix not in (".usd", ".usda", ".usdc"):
+        raise MorphInputError(f"--usd {usd}: USD files end in .usd, .usda or .usdc")
     check_writable(out / "frames" / "x.ply", "frames")
     check_writable(out / "keyframes" / "x.json", "reports")
     fs = fit_scene(scene, out / "keyframes")
@@ -341,4 +345,8 @@ def animate(scene: Scene, frames: list[int], out_dir: str | Path) -> dict:
         export_mesh(out / "frames" / f"morph.{f:04d}.ply", pos, fs.faces, nor, col)
         progress(f"[animate] frame {f} ({100 * n // len(frames)}%)")
     glb = write_gltf(out / "morph.glb", fs)
-    return {"frames": len(frames), "frames_dir": str(out / "frames"), "gltf": str(glb), "fitted": fs}
+    res = {"frames": len(frames), "frames_dir": str(out / "frames"), "gltf": str(glb), "fitted": fs}
+    if usd is not None:
+        from .usd_export import write_usd
+        res["usd"] = str(write_usd(out / usd, fs, frames))
+    return res

@@ -54,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("scene", metavar="SCENE", help="scene TOML (format: morph/scene_file.py)")
     _frame_args(a)
     a.add_argument("-o", "--output", metavar="DIR", default="out/animate", help="output folder")
+    a.add_argument("--usd", metavar="NAME", help="also write DIR/NAME (.usd, .usda, .usdc) with time-sampled points")
     r = sub.add_parser("render", help="render a scene's frames to multi-channel OpenEXR files")
     r.add_argument("scene", metavar="SCENE", help="scene TOML (format: morph/scene_file.py)")
     _frame_args(r)
@@ -170,9 +171,12 @@ def main(argv=None) -> int:
             from .scene_file import load_scene
             from .frames import select_frames
             scene = load_scene(args.scene)
-            res = animate(scene, select_frames(scene.timeline, args.frames, args.start, args.end, args.step), args.output)
+            res = animate(scene, select_frames(scene.timeline, args.frames, args.start, args.end, args.step),
+                          args.output, args.usd)
             print(f"wrote {res['frames']} frames: {res['frames_dir']}/morph.####.ply")
             print(f"  animated glTF (morph targets): {res['gltf']}")
+            if "usd" in res:
+                print(f"  USD (time-sampled points): {res['usd']}")
             return 0
         return 2
     except MorphError as exc:

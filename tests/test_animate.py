@@ -85,3 +85,30 @@ def test_animate_frame_subset_and_bad_input(tmp_path, assets, morph_cli):
         assert r.returncode == 2, (message, r.stderr)
         assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert not list(out.glob("frames/*.ply")), message
+
+
+def test_usd_export_has_the_frames_as_time_samples(tmp_path, assets, morph_cli):
+    from pxr import Usd, UsdGeom
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(SCENE)
+    out = tmp_path / "out"
+    r = morph_cli("animate", scene, "--frames", "1,4,7", "-o", out, "--usd", "morph.usdc",
+                  env={"MORPH_ASSETS": str(assets)})
+    assert r.returncode == 0, r.stderr
+    stage = Usd.Stage.Open(str(out / "morph.usdc"))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1.0, 7.0)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/morph/lattice"))
+    points = mesh.GetPointsAttr()
+    assert points.GetTimeSamples() == [1.0, 4.0, 7.0]
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get())
+    assert (counts == 3).all() and len(counts) == 2 * 16 * 32
+    for f in (1, 4, 7):                     # the same points as the frame's PLY
+        ply = trimesh.load(out / "frames" / f"morph.{f:04d}.ply", process=False)
+        assert np.allclose(np.array(points.Get(float(f))), ply.vertices, atol=1e-6)
+    assert not list(out.glob(".*tmp*"))
+    bad = morph_cli("animate", scene, "--frames", "1", "-o", tmp_path / "bad", "--usd", "morph.abc",
+                    env={"MORPH_ASSETS": str(assets)})
+    assert bad.returncode == 2 and "USD files end in .usd, .usda or .usdc" in bad.stderr
+    assert not (tmp_path / "bad" / "frames").exists() or not list((tmp_path / "bad" / "frames").iterdir())
