@@ -3,6 +3,8 @@
 * lattice triangles flipped in the in-between frames: a triangle is flipped when its geometric normal
   points against the mean of its interpolated vertex normals; counted at the two keyframes and in every
   in-between frame, reporting those flipped in some in-between frame but at neither end (target 0);
+  and, geometry only, the triangles that fold over during the morph (their orientation reversed against
+  their orientation at both ends);
 * the jump at each swap (the keyframes show the original models): the largest distance between the
   original and its approximation (fit report, % of the diagonal), and the rendered difference at the
   swap (mean |RGB| and share of pixels off by more than 0.05, 256x192, 16 spp, same seed).
@@ -43,6 +45,11 @@ def flipped(pos, nor, faces) -> np.ndarray:
     return np.einsum("ij,ij->i", g, nor[faces].mean(axis=1)) < 0
 
 
+def face_normals(pos, faces) -> np.ndarray:
+    tri = pos[faces]
+    return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+
 def main() -> None:
     from morph.animate import frame_state
     from render.sequence import run_demo
@@ -55,21 +62,27 @@ def main() -> None:
 
         fs = fit_scene(load_scene(scene))
         tl = fs.scene.timeline
-        ends = []
+        ends, end_normals = [], []
         for f in (tl.start, tl.last):
             pos, _, nor, _ = frame_state(fs, f)
             ends.append(flipped(pos, nor, fs.faces))
+            end_normals.append(face_normals(pos, fs.faces))
         at_ends = ends[0] | ends[1]
         during = np.zeros(len(fs.faces), bool)
+        folded = np.zeros(len(fs.faces), bool)
         worst = 0
         for f in range(tl.start + 1, tl.last):
             pos, _, nor, _ = frame_state(fs, f)
             fl = flipped(pos, nor, fs.faces)
             during |= fl
             worst = max(worst, int(fl.sum()))
+            g = face_normals(pos, fs.faces)
+            folded |= (np.einsum("ij,ij->i", g, end_normals[0]) < 0) & (np.einsum("ij,ij->i", g, end_normals[1]) < 0)
         print(f"{len(fs.faces)} lattice triangles; flipped at the duck {int(ends[0].sum())}, at the triceratops "
               f"{int(ends[1].sum())}; in some in-between frame {int(during.sum())} (most in one frame {worst}); "
               f"flipped in between but at neither end: {int((during & ~at_ends).sum())} (target 0)")
+        print(f"geometric folds: triangles whose orientation in some in-between frame is reversed against both "
+              f"ends' orientations (the lattice folding over during the morph): {int(folded.sum())}")
         res = run_demo(scene, Path(tmp) / "demo")
         jumps = json.loads((Path(tmp) / "demo" / "swap_jumps.json").read_text())
         for k, j in sorted(jumps.items()):
