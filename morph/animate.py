@@ -75,11 +75,34 @@ def fit_key(path: Path, texture, yaw: float, settings) -> str:
     return h.hexdigest()
 
 
-def _fit_part(mesh, settings, cache_file, label, report_path):
-    """Fit one part (or load it from the cache); returns ``(lattice, report or None)``."""
+def _fit_part(mesh, settings, cache_file, label, report_path, frame=None):
+    """Fit one part (or load it from the cache); returns ``(lattice, report or None)``. With ``frame``
+    (a world :class:`~morph.parts.PartFrame`) the part is fitted in its own coordinates, so the lattice
+    is laid out the same way relative to the part in every keyframe, then placed back in the world."""
+    from dataclasses import replace
+
     from .fit import fit
     from .lattice_file import load_lattice, save_lattice
+    from .mesh_io import SourceMesh
     from .report import fit_report
+
+    if frame is not None:
+        inner = _fit_part(SourceMesh(**{**mesh.__dict__, "vertices": frame.to_local(mesh.vertices),
+                                        "normals": mesh.normals @ frame.rotation}),
+                          settings, None, label, report_path)
+        lat, rep = inner
+        lat = replace(lat, positions=frame.to_world(lat.positions), normals=lat.normals @ frame.rotation.T)
+        if cache_file is not None:
+            cache_file.parent.mkdir(parents=True, exist_ok=True)
+            save_lattice(cache_file, lat)
+        return lat, rep
+    if cache_file is not None and cache_file.is_file():
+        try:
+            lattice = load_lattice(cache_file)
+            progress(f"{label}: cached ({cache_file.name[:12]})")
+            return lattice, None
+        except Exception:          # a damaged cache entry is fitted again
+            pass
 
     if cache_file is not None and cache_file.is_file():
         try:
@@ -150,7 +173,7 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
     from .lattice import lattice_faces, rotation_from_euler_deg
     from .mesh_io import SourceMesh, load_mesh
     from .part_morph import PartTrack, concatenated_faces, tracks_state
-    from .parts import PartFrame, frame_of, split_parts
+    from .parts import PartFrame, frame_of, node_frame, principal_frame, split_parts
 
     where = str(scene.path)
     meshes, splits = [], []
@@ -158,7 +181,12 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
         mesh = load_mesh(path, texture=tex)
         if yaw:
             r = rotation_from_euler_deg([0.0, yaw, 0.0])
-            mesh = SourceMesh(**{**mesh.__dict__, "vertices": mesh.vertices @ r.T, "normals": mesh.normals @ r.T})
+            turn = np.eye(4)
+            turn[:3, :3] = r
+            info = {**mesh.info, "node_transforms": {k: (turn @ np.asarray(t)).tolist()
+                                                     for k, t in mesh.info.get("node_transforms", {}).items()}}
+            mesh = SourceMesh(**{**mesh.__dict__, "vertices": mesh.vertices @ r.T, "normals": mesh.normals @ r.T,
+                                 "info": info})
         meshes.append(mesh)
         mode = scene.splits[k] if scene.splits else "whole"
         splits.append(split_parts(mesh, mode, f"{where}: keyframe[{k}].parts"))
@@ -199,15 +227,28 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
             cache_file = None
             if cache_dir is not None and report_dir is None:
                 key = fit_key(path, scene.textures[k], scene.yaws[k], settings)
-                if len(parts) > 1:
+                kind = spec.frame if spec is not None else "bbox"
+                if len(parts) > 1 or kind != "bbox":
                     import hashlib
-                    key = hashlib.sha256(f"{key}:{scene.splits[k]}:{name}".encode()).hexdigest()
+                    key = hashlib.sha256(f"{key}:{scene.splits[k]}:{name}:{kind}".encode()).hexdigest()
                 cache_file = Path(cache_dir) / f"{key}.npz"
             done += 1
             label = f"[fit {done}/{total}] {path.name}" + ("" if len(parts) == 1 else f" {name}")
             rp = None if report_dir is None else report_dir / (f"{k:02d}_{path.stem}.json" if len(parts) == 1
                                                                else f"{k:02d}_{path.stem}_{name}.json")
-            here[c], reps[c] = _fit_part(part, settings, cache_file, label, rp)
+            kind = spec.frame if spec is not None else "bbox"
+            frame_w = None
+            if kind == "principal":
+                frame_w = principal_frame(part.vertices)
+            elif kind == "node":
+                transforms = meshes[k].info.get("node_transforms", {})
+                if name not in transforms:
+                    raise MorphInputError(f"{where}: part {c!r}: frame = \"node\" needs a part that is a node of "
+                                          f"the file (split keyframe[{k}] with parts = \"objects\")")
+                frame_w = node_frame(transforms[name], np.zeros(3), 1.0)
+            if cache_file is not None and frame_w is not None and cache_file.is_file():
+                frame_w = None                     # the cached lattice is already placed in the world
+            here[c], reps[c] = _fit_part(part, settings, cache_file, label, rp, frame_w)
         lattices.append(here)
         if report_dir is None:
             reports.append(None)
@@ -242,6 +283,13 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
             p = (lat.positions[keep] - centre) / scale
             if len(names) == 1 and kind == "bbox":
                 frame = PartFrame(np.zeros(3), np.eye(3), 1.0)     # a whole model: its normalised frame
+            elif kind == "node":
+                model_name = next(m for m, c in canon[k].items() if c == n)
+                transforms = meshes[k].info.get("node_transforms", {})
+                if model_name not in transforms:
+                    raise MorphInputError(f"{where}: part {n!r}: frame = \"node\" needs a part that is a node of "
+                                          f"the file (split keyframe[{k}] with parts = \"objects\")")
+                frame = node_frame(transforms[model_name], centre, scale)
             else:
                 frame = frame_of(p, kind)
             per.append((frame.to_local(p), lat.colors[keep], lat.normals[keep] @ frame.rotation, frame, lat))

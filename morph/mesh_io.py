@@ -191,6 +191,7 @@ def load_mesh(path: str | Path, texture: str | Path | None = None) -> SourceMesh
     parts = {"v": [], "f": [], "n": [], "uv": [], "vc": [], "fc": [], "fm": [], "fg": []}
     materials: list[Material] = []
     names: list[str] = []
+    node_transforms: dict = {}
     has_uv = has_vc = has_fc = True
     offset = 0
     point_cloud = False
@@ -236,6 +237,7 @@ def load_mesh(path: str | Path, texture: str | Path | None = None) -> SourceMesh
         # glTF: the node's name unless it is only a number (Duck's node "2" holds mesh "LOD3spShape")
         use_node = fmt in (".glb", ".gltf") and not str(node).isdigit()
         names.append(str(node) if use_node else str(geom_name))
+        node_transforms[names[-1]] = np.asarray(world_from_node, dtype=np.float64).tolist()
         parts["v"].append(v)
         parts["n"].append(n)
         parts["f"].append(f + offset)
@@ -264,7 +266,7 @@ def load_mesh(path: str | Path, texture: str | Path | None = None) -> SourceMesh
         face_colors=np.concatenate(parts["fc"]) if has_fc else None,
         face_material=np.concatenate(parts["fm"]), materials=tuple(materials),
         face_geometry=np.concatenate(parts["fg"]), geometry_names=tuple(names),
-        info={"format": fmt[1:]})
+        info={"format": fmt[1:], "node_transforms": node_transforms})
     if bound is not None:
         mesh = mesh.with_texture(bound)
     return mesh

@@ -3,7 +3,9 @@
 Every keyframe model is split into parts (:func:`morph.parts.split_parts`); parts are paired across
 keyframes into **tracks**, one per canonical part name (names after ``[keyframe.rename]``, or paired
 automatically by the overlap of their normalised frames). Each part is fitted with its own lattice;
-its shape is kept in part-local coordinates of its frame (:class:`morph.parts.PartFrame`).
+with ``principal`` or ``node`` frames it is fitted in its own coordinates, so its lattice sits the same
+way on it in every keyframe however the part is turned; its shape is kept in part-local coordinates of
+its frame (:class:`morph.parts.PartFrame`).
 
 Per frame, a track's shape, colours and normals are interpolated in part-local coordinates with the
 part's own timing (``[[part]] start/end``: the share of each segment during which it morphs), and

@@ -8,7 +8,8 @@ parent's interpolated frame, so an eye rides on a turning head instead of cuttin
 its two positions (the paper's Fig. 9).
 
 Frames (``[[part]] frame``): ``bbox`` (the default: the centre of the part's bounding box, the world
-axes, the box diagonal as scale; nothing rotates) or ``principal`` (the area-weighted centroid, the
+axes, the box diagonal as scale; nothing rotates), ``node`` (the file's node transform of the part,
+for parts split by ``objects`` from glTF scenes: :func:`node_frame`) or ``principal`` (the area-weighted centroid, the
 principal axes of the points by decreasing spread, and their RMS radius as scale). Sign rule for the
 principal axes, so the same shape always gets the same frame: each of the first two axes points toward
 the side with the larger third moment (skew) of the points along it, or, for a symmetric spread, has
@@ -118,6 +119,20 @@ def principal_frame(points: np.ndarray) -> PartFrame:
     axes[:, 2] = np.cross(axes[:, 0], axes[:, 1])
     scale = max(float(np.sqrt(np.mean(np.sum(d * d, axis=1)))), 1e-12)
     return PartFrame(c, axes, scale)
+
+
+def node_frame(world_from_node, centre, diagonal: float) -> PartFrame:
+    """The frame of a file's node transform, in a model's normalised coordinates: its translation, the
+    rotation of its linear part (polar decomposition, so shear and non-uniform scale are dropped) and
+    its uniform scale (cube root of the determinant)."""
+    m = np.asarray(world_from_node, dtype=np.float64)
+    u, sv, vt = np.linalg.svd(m[:3, :3])
+    r = u @ vt
+    if np.linalg.det(r) < 0:                 # a mirrored node: keep a proper rotation
+        u[:, -1] *= -1
+        r = u @ vt
+    scale = float(abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)) or 1.0
+    return PartFrame((m[:3, 3] - centre) / diagonal, r, scale / diagonal)
 
 
 def frame_of(points: np.ndarray, kind: str) -> PartFrame:

@@ -36,7 +36,7 @@
     end = 1.0
     parent = "Skin"            # its frame follows the Skin's (paper Fig. 9)
     grow_from = "Skin"         # where it grows from in a model that lacks it
-    frame = "principal"        # bbox (default) | principal
+    frame = "principal"        # bbox (default) | principal | node (the file's node transform)
     rows = 32                  # its own lattice resolution (default: [fit])
     cols = 64
 
@@ -77,7 +77,7 @@ class PartSpec:
     end: float = field(default=1.0, metadata={"doc": "share of each segment when it is done", "range": (0.0, 1.0)})
     parent: str | None = field(default=None, metadata={"doc": "part whose frame this part's frame follows"})
     grow_from: str | None = field(default=None, metadata={"doc": "where a missing part grows from: this part's origin"})
-    frame: str = field(default="bbox", metadata={"doc": "coordinate frame", "choices": ("bbox", "principal")})
+    frame: str = field(default="bbox", metadata={"doc": "coordinate frame", "choices": ("bbox", "principal", "node")})
     rows: int | None = field(default=None, metadata={"doc": "lattice rings of this part", "range": (2, 4096)})
     cols: int | None = field(default=None, metadata={"doc": "points per ring of this part", "range": (3, 8192)})
 

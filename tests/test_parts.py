@@ -260,3 +260,61 @@ def test_dissolve_weights_and_blend():
     m = blend_passes(a, b, 0.25)
     assert np.allclose(m["rgba"], 0.25) and (m["id"] == 0).all() and (m["Z"] == 5.0).all()
     assert (blend_passes(a, b, 0.75)["id"] == 1).all()
+
+
+def test_node_frames_from_the_file_turn_a_part_rigidly(tmp_path):
+    """A glTF whose "arm" node turns 90 degrees between two files: with ``frame = "node"`` the arm's
+    shape stays the same in its node frame and the frame is slerped, so half-way the arm is the same
+    length, turned 45 degrees."""
+    from morph.animate import fit_scene
+    from morph.parts import node_frame
+    from morph.scene_file import load_scene
+
+    def glb(path, degrees):
+        scene = trimesh.Scene()
+        scene.add_geometry(trimesh.creation.icosphere(3, radius=0.3), node_name="body", geom_name="body_mesh")
+        arm = trimesh.creation.capsule(height=0.8, radius=0.08)        # along its local z
+        arm.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))   # now along x
+        t = trimesh.transformations.rotation_matrix(np.radians(degrees), [0, 1, 0])
+        t[:3, 3] = [0.0, 0.45, 0.0]
+        scene.add_geometry(arm, node_name="arm", geom_name="arm_mesh", transform=t)
+        scene.export(str(path))
+
+    glb(tmp_path / "a.glb", 0.0)
+    glb(tmp_path / "b.glb", 90.0)
+    base = ('[fit]\nrows = 16\ncols = 32\n[timeline]\nframes_per_segment = 4\n'
+            '[[part]]\nname = "arm"\nframe = "{frame}"\n'
+            '[[keyframe]]\nmesh = "a.glb"\nparts = "objects"\n[[keyframe]]\nmesh = "b.glb"\nparts = "objects"\n')
+    lengths = {}
+    for frame in ("node", "bbox"):
+        (tmp_path / f"{frame}.toml").write_text(base.format(frame=frame))
+        fs = fit_scene(load_scene(tmp_path / f"{frame}.toml"))
+        arm = [t.name for t in fs.tracks].index("arm")
+        tr = fs.tracks[arm]
+        if frame == "node":
+            assert np.allclose(tr.frames[1].rotation, trimesh.transformations.rotation_matrix(
+                np.pi / 2, [0, 1, 0])[:3, :3], atol=1e-9)
+        n = len(tr.local[0])
+        from morph.part_morph import tracks_state
+        ends, mid = [], None
+        for u in (0.0, 0.5, 1.0):
+            pos, _, _ = tracks_state(fs.tracks, 0, u)
+            a = pos[arm * n:(arm + 1) * n]
+            horizontal = a[:, [0, 2]] - a[:, [0, 2]].mean(axis=0)
+            w, v = np.linalg.eigh(horizontal.T @ horizontal)
+            axis = v[:, -1]
+            length = np.ptp(horizontal @ axis)
+            if u == 0.5:
+                mid = (length, abs(np.degrees(np.arctan2(axis[1], axis[0]))) % 180)
+            else:
+                ends.append(length)
+        lengths[frame] = (np.mean(ends), mid)
+    full, (mid_len, angle) = lengths["node"]
+    assert abs(mid_len - full) < 0.03 * full and abs(min(angle, 180 - angle) - 45.0) < 3.0
+    assert lengths["bbox"][1][0] < 0.9 * lengths["bbox"][0]      # without the node frame it shrinks
+    with pytest.raises(Exception, match="needs a part that is a node"):
+        (tmp_path / "bad.toml").write_text(base.format(frame="node").replace('"objects"', '"components"'))
+        (tmp_path / "bad.toml").write_text((tmp_path / "bad.toml").read_text().replace('name = "arm"', 'name = "component0"'))
+        fit_scene(load_scene(tmp_path / "bad.toml"))
+    f = node_frame(np.diag([2.0, 2.0, 2.0, 1.0]), np.zeros(3), 4.0)
+    assert np.isclose(f.scale, 0.5) and np.allclose(f.rotation, np.eye(3))
