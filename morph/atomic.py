@@ -63,18 +63,22 @@ from .errors import MorphInputError
 
 
 def check_writable(path: str | Path, what: str = "output") -> Path:
-    """Fail early (before any work) if ``path``'s folder cannot be written."""
+    """Fail early (before any work) if ``path`` could not be written: its folder, or the nearest folder
+    above it that exists, must be a writable folder. Nothing is created here (folders are made when
+    the first file is written), so a run that stops on bad input leaves nothing behind."""
     p = Path(path)
-    folder = p.parent if str(p.parent) else Path(".")
-    if not folder.exists():
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise MorphInputError(f"{p}: cannot create {what} folder {folder} ({exc.strerror})") from exc
-    if not folder.is_dir() or not os.access(folder, os.W_OK):
-        raise MorphInputError(f"{p}: {what} folder {folder} is not writable")
     if p.is_dir():
         raise MorphInputError(f"{p}: is a directory, expected a file name for the {what}")
+    folder = p.parent if str(p.parent) else Path(".")
+    probe = folder
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise MorphInputError(f"{p}: cannot create {what} folder {folder} ({probe} is a file, not a folder)")
+    if not os.access(probe, os.W_OK):
+        raise MorphInputError(f"{p}: {what} folder {folder} is not writable")
     return p
 
 
@@ -82,6 +86,8 @@ def atomic_write(path: str | Path, write) -> Path:
     """Call ``write(tmp_path)`` then rename ``tmp_path`` onto ``path``; the temporary file is removed
     if ``write`` fails."""
     p = Path(path)
+    if str(p.parent):
+        p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.{_host()}.{os.getpid()}.", suffix=".tmp",
                                dir=p.parent if str(p.parent) else ".")
     os.close(fd)

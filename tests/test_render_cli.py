@@ -136,7 +136,11 @@ def test_render_bad_input(tmp_path, assets, morph_cli, edit, output, message):
     # one error line, the last; before it at most the fit's progress lines (the camera check needs the fit)
     assert len(errors) == 1 and lines[-1] == errors[0] and message in errors[0], r.stderr
     assert all(line.startswith("[fit ") for line in lines[:-1]) and "Traceback" not in r.stderr
-    assert not list((tmp_path / "out").glob("*.exr")) if (tmp_path / "out").exists() else True
+    # nothing written, not even an empty folder; only a check after the fit (the camera) leaves the
+    # fitted lattices, complete files, in the job's fit cache
+    written = [p for p in (tmp_path / "out").rglob("*") if p.is_file()] if (tmp_path / "out").exists() else []
+    assert all(".morph" in p.parts and "fits" in p.parts for p in written), written
+    assert written or not (tmp_path / "out").exists()
 
 
 def test_preview_movie_and_sheet(tmp_path, assets, morph_cli):
