@@ -56,29 +56,37 @@ def progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def fit_key(path: Path, texture, yaw: float, settings) -> str:
-    """What a keyframe's fit depends on: the mesh and texture bytes, the yaw, the fit settings and the
-    morph version."""
+def source_sha256(path: Path, texture=None) -> str:
+    """The bytes of a keyframe's mesh and bound texture, hashed (once per keyframe)."""
+    import hashlib
+
+    h = hashlib.sha256(Path(path).read_bytes())
+    if texture is not None:
+        h.update(Path(texture).read_bytes())
+    return h.hexdigest()
+
+
+def fit_key(source: str, yaw: float, settings, part: str = "") -> str:
+    """What a part's fit depends on: the source bytes (:func:`source_sha256`), the yaw, the fit settings,
+    the part (split, name and frame; empty for a whole model) and the morph version."""
     import hashlib
     from importlib import metadata
 
     from .config import to_dict
 
-    h = hashlib.sha256(Path(path).read_bytes())
-    if texture is not None:
-        h.update(Path(texture).read_bytes())
     try:
         version = metadata.version("morph")
     except metadata.PackageNotFoundError:
         version = "unknown"
-    h.update(json.dumps({"yaw": yaw, "fit": to_dict(settings), "morph": version}, sort_keys=True, default=str).encode())
-    return h.hexdigest()
+    return hashlib.sha256(json.dumps({"source": source, "yaw": yaw, "fit": to_dict(settings), "part": part,
+                                      "morph": version}, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def _fit_part(mesh, settings, cache_file, label, report_path, frame=None):
     """Fit one part (or load it from the cache); returns ``(lattice, report or None)``. With ``frame``
     (a world :class:`~morph.parts.PartFrame`) the part is fitted in its own coordinates, so the lattice
-    is laid out the same way relative to the part in every keyframe, then placed back in the world."""
+    is laid out the same way relative to the part in every keyframe, then placed back in the world
+    (the cache keeps it placed)."""
     from dataclasses import replace
 
     from .fit import fit
@@ -86,16 +94,6 @@ def _fit_part(mesh, settings, cache_file, label, report_path, frame=None):
     from .mesh_io import SourceMesh
     from .report import fit_report
 
-    if frame is not None:
-        inner = _fit_part(SourceMesh(**{**mesh.__dict__, "vertices": frame.to_local(mesh.vertices),
-                                        "normals": mesh.normals @ frame.rotation}),
-                          settings, None, label, report_path)
-        lat, rep = inner
-        lat = replace(lat, positions=frame.to_world(lat.positions), normals=lat.normals @ frame.rotation.T)
-        if cache_file is not None:
-            cache_file.parent.mkdir(parents=True, exist_ok=True)
-            save_lattice(cache_file, lat)
-        return lat, rep
     if cache_file is not None and cache_file.is_file():
         try:
             lattice = load_lattice(cache_file)
@@ -103,26 +101,22 @@ def _fit_part(mesh, settings, cache_file, label, report_path, frame=None):
             return lattice, None
         except Exception:          # a damaged cache entry is fitted again
             pass
-
-    if cache_file is not None and cache_file.is_file():
-        try:
-            lattice = load_lattice(cache_file)
-            progress(f"{label}: cached ({cache_file.name[:12]})")
-            return lattice, None
-        except Exception:          # a damaged cache entry is fitted again
-            pass
-    res = fit(mesh, settings)
+    fitted = mesh if frame is None else SourceMesh(**{**mesh.__dict__, "vertices": frame.to_local(mesh.vertices),
+                                                     "normals": mesh.normals @ frame.rotation})
+    res = fit(fitted, settings)
+    lattice = res.lattice if frame is None else replace(
+        res.lattice, positions=frame.to_world(res.lattice.positions), normals=res.lattice.normals @ frame.rotation.T)
     if cache_file is not None:
         cache_file.parent.mkdir(parents=True, exist_ok=True)
-        save_lattice(cache_file, res.lattice)
+        save_lattice(cache_file, lattice)
     seconds = res.stats.timings_ms["total"] / 1e3
     if report_path is None:
         progress(f"{label}: {seconds:.1f} s")
-        return res.lattice, None
-    rep = fit_report(mesh, res.lattice, res.stats)
+        return lattice, None
+    rep = fit_report(fitted, res.lattice, res.stats)
     atomic_write(report_path, lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=2)))
     progress(f"{label}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the diagonal, {seconds:.1f} s")
-    return res.lattice, rep
+    return lattice, rep
 
 
 def _pair(scene, meshes, splits, where):
@@ -216,6 +210,7 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
     done = 0
     for k, (path, parts) in enumerate(zip(scene.meshes, splits)):
         here, reps = {}, {}
+        source = source_sha256(path, scene.textures[k]) if cache_dir is not None and report_dir is None else None
         for name, part in parts.items():
             if stop is not None:
                 stop()
@@ -224,19 +219,15 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
             settings = scene.fits[k]
             if spec is not None and (spec.rows or spec.cols):
                 settings = replace(settings, rows=spec.rows or settings.rows, cols=spec.cols or settings.cols)
+            kind = spec.frame if spec is not None else "bbox"
             cache_file = None
-            if cache_dir is not None and report_dir is None:
-                key = fit_key(path, scene.textures[k], scene.yaws[k], settings)
-                kind = spec.frame if spec is not None else "bbox"
-                if len(parts) > 1 or kind != "bbox":
-                    import hashlib
-                    key = hashlib.sha256(f"{key}:{scene.splits[k]}:{name}:{kind}".encode()).hexdigest()
-                cache_file = Path(cache_dir) / f"{key}.npz"
+            if source is not None:
+                part_id = "" if len(parts) == 1 and kind == "bbox" else f"{scene.splits[k]}:{name}:{kind}"
+                cache_file = Path(cache_dir) / f"{fit_key(source, scene.yaws[k], settings, part_id)}.npz"
             done += 1
             label = f"[fit {done}/{total}] {path.name}" + ("" if len(parts) == 1 else f" {name}")
             rp = None if report_dir is None else report_dir / (f"{k:02d}_{path.stem}.json" if len(parts) == 1
                                                                else f"{k:02d}_{path.stem}_{name}.json")
-            kind = spec.frame if spec is not None else "bbox"
             frame_w = None
             if kind == "principal":
                 frame_w = principal_frame(part.vertices)
@@ -246,8 +237,6 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
                     raise MorphInputError(f"{where}: part {c!r}: frame = \"node\" needs a part that is a node of "
                                           f"the file (split keyframe[{k}] with parts = \"objects\")")
                 frame_w = node_frame(transforms[name], np.zeros(3), 1.0)
-            if cache_file is not None and frame_w is not None and cache_file.is_file():
-                frame_w = None                     # the cached lattice is already placed in the world
             here[c], reps[c] = _fit_part(part, settings, cache_file, label, rp, frame_w)
         lattices.append(here)
         if report_dir is None:
@@ -283,13 +272,9 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
             p = (lat.positions[keep] - centre) / scale
             if len(names) == 1 and kind == "bbox":
                 frame = PartFrame(np.zeros(3), np.eye(3), 1.0)     # a whole model: its normalised frame
-            elif kind == "node":
+            elif kind == "node":           # the fit loop checked that the part is a node of the file
                 model_name = next(m for m, c in canon[k].items() if c == n)
-                transforms = meshes[k].info.get("node_transforms", {})
-                if model_name not in transforms:
-                    raise MorphInputError(f"{where}: part {n!r}: frame = \"node\" needs a part that is a node of "
-                                          f"the file (split keyframe[{k}] with parts = \"objects\")")
-                frame = node_frame(transforms[model_name], centre, scale)
+                frame = node_frame(meshes[k].info["node_transforms"][model_name], centre, scale)
             else:
                 frame = frame_of(p, kind)
             per.append((frame.to_local(p), lat.colors[keep], lat.normals[keep] @ frame.rotation, frame, lat))

@@ -1,4 +1,6 @@
-"""Interpolating fitted lattices that share one topology (paper section 4), as pure functions.
+"""Interpolating fitted lattices that share one topology (paper section 4), as pure functions: the
+whole-model form. Sequences are interpolated part by part by :mod:`morph.part_morph` (a whole model
+is its one part there, in its normalised frame); :class:`Keyframe` holds each keyframe's result.
 
 Each keyframe lattice is first placed in a normalised frame (centred on its bounding-box centre,
 scaled to unit diagonal): its ``world_from_part`` frame is that translation and scale. Per time step
@@ -13,8 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .lattice import Lattice
-
 
 @dataclass(frozen=True, eq=False)
 class Keyframe:
@@ -26,14 +26,6 @@ class Keyframe:
     normals: np.ndarray
     translation: np.ndarray
     scale: float
-
-
-def keyframe(lattice: Lattice) -> Keyframe:
-    p = lattice.positions
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    scale = float(np.linalg.norm(hi - lo))
-    return Keyframe((p - centre) / scale, lattice.colors, lattice.normals, centre, scale)
 
 
 def blend(a: Keyframe, b: Keyframe, t: float, place: bool = True):
@@ -52,7 +44,3 @@ def blend(a: Keyframe, b: Keyframe, t: float, place: bool = True):
     scale = a.scale ** (1.0 - t) * b.scale ** t
     translation = (1.0 - t) * a.translation + t * b.translation
     return local * scale + translation, colors, normals
-
-
-def smoothstep(t: float) -> float:
-    return t * t * (3.0 - 2.0 * t)

@@ -30,11 +30,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import math
-
 import numpy as np
 
-from .parts import PartFrame, interpolate_frame, matrix_from_quat, quat_from_matrix, slerp
+from .parts import PartFrame, blend_frames, quat_from_matrix
 
 GROWN_SCALE = 0.0
 _EYE = np.eye(3)
@@ -63,49 +61,6 @@ def part_time(track: PartTrack, u: float) -> float:
     if track.end <= track.start:
         return 1.0 if u >= track.end else 0.0
     return float(min(max((u - track.start) / (track.end - track.start), 0.0), 1.0))
-
-
-def _frame_at(tracks, i: int, segment: int, u: float, cache: dict) -> PartFrame:
-    if i in cache:
-        return cache[i]
-    tr = tracks[i]
-    a, b = segment, segment + 1
-    t = part_time(tr, u)
-    fa, fb = tr.frames[a], tr.frames[b]
-    p = tr.parent
-    if p is not None and all(tracks[p].present[k] for k in (a, b)) and all(tr.present[k] for k in (a, b)):
-        parent = _frame_at(tracks, p, segment, u, cache)
-        rel = interpolate_frame(fa.relative_to(tracks[p].frames[a]), fb.relative_to(tracks[p].frames[b]), t)
-        frame = parent.compose(rel)
-    elif tr.present[a] and tr.present[b]:
-        frame = interpolate_frame(fa, fb, t)
-    else:                                   # growing from / shrinking into a point: linear scale
-        q = slerp(quat_from_matrix(fa.rotation), quat_from_matrix(fb.rotation), t)
-        frame = PartFrame((1 - t) * fa.origin + t * fb.origin, matrix_from_quat(q), (1 - t) * fa.scale + t * fb.scale)
-    cache[i] = frame
-    return frame
-
-
-def _slerp4(q0, q1, t):
-    """:func:`morph.parts.slerp` on plain floats (the per-frame path: four numbers are cheaper in Python)."""
-    d = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
-    if d < 0.0:
-        q1, d = tuple(-x for x in q1), -d
-    if d > 1.0 - 1e-9:
-        q = [x + t * (y - x) for x, y in zip(q0, q1)]
-    else:
-        th = math.acos(min(d, 1.0))
-        s0, s1 = math.sin((1 - t) * th) / math.sin(th), math.sin(t * th) / math.sin(th)
-        q = [s0 * x + s1 * y for x, y in zip(q0, q1)]
-    n = math.sqrt(sum(x * x for x in q))
-    return tuple(x / n for x in q)
-
-
-def _matrix4(q):
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 class TrackPlayer:
@@ -155,27 +110,21 @@ class TrackPlayer:
             self.rel.append(per)
 
     def _frame(self, i: int, segment: int, u: float, cache: dict) -> PartFrame:
+        """Track ``i``'s world frame at ``u`` (its parent's first, once per frame through ``cache``)."""
         if i in cache:
             return cache[i]
         tr = self.tracks[i]
         a, b = segment, segment + 1
         t = part_time(tr, u)
         rel = self.rel[i][a]
-        if rel is not None:
+        if rel is not None:                 # relative to the parent's frame, then placed by it
             ra, rb, qa, qb = rel
-            parent = self._frame(tr.parent, segment, u, cache)
-            r = PartFrame((1 - t) * ra.origin + t * rb.origin, _matrix4(_slerp4(qa, qb, t)),
-                          ra.scale ** (1 - t) * rb.scale ** t)
-            frame = parent.compose(r)
+            frame = self._frame(tr.parent, segment, u, cache).compose(
+                blend_frames(ra.origin, rb.origin, qa, qb, ra.scale, rb.scale, t))
         else:
             fa, fb = tr.frames[a], tr.frames[b]
-            qa, qb = self.quats[i][a], self.quats[i][b]
-            rot = fa.rotation if qa == qb else _matrix4(_slerp4(qa, qb, t))     # bbox frames do not turn
-            if tr.present[a] and tr.present[b]:
-                scale = fa.scale ** (1 - t) * fb.scale ** t
-            else:                               # growing from / shrinking into a point: linear scale
-                scale = (1 - t) * fa.scale + t * fb.scale
-            frame = PartFrame((1 - t) * fa.origin + t * fb.origin, rot, scale)
+            frame = blend_frames(fa.origin, fb.origin, self.quats[i][a], self.quats[i][b], fa.scale, fb.scale, t,
+                                 linear_scale=not (tr.present[a] and tr.present[b]))
         cache[i] = frame
         return frame
 

@@ -18,6 +18,7 @@ its largest component positive; the third is their cross product (a proper rotat
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,26 +50,37 @@ def quat_from_matrix(r: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
-def matrix_from_quat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+def _slerp_unit(q0, q1, t: float) -> tuple:
+    """Slerp of two unit quaternions given as four floats (plain Python: for four numbers it is several
+    times faster than NumPy, and it runs for every part of every frame)."""
+    d = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
+    if d < 0.0:
+        q1, d = tuple(-x for x in q1), -d
+    if d > 1.0 - 1e-9:                      # nearly the same: linear, renormalised
+        q = [x + t * (y - x) for x, y in zip(q0, q1)]
+    else:
+        th = math.acos(min(d, 1.0))
+        s0, s1 = math.sin((1 - t) * th) / math.sin(th), math.sin(t * th) / math.sin(th)
+        q = [s0 * x + s1 * y for x, y in zip(q0, q1)]
+    n = math.sqrt(sum(x * x for x in q))
+    return tuple(x / n for x in q)
+
+
+def _matrix_unit(q) -> np.ndarray:
+    w, x, y, z = q
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
+def matrix_from_quat(q: np.ndarray) -> np.ndarray:
+    return _matrix_unit(tuple(np.asarray(q, dtype=np.float64) / np.linalg.norm(q)))
+
+
 def slerp(q0: np.ndarray, q1: np.ndarray, t: float) -> np.ndarray:
     """Spherical linear interpolation along the shortest arc (``q`` and ``-q`` are the same rotation)."""
-    q0 = np.asarray(q0, dtype=np.float64) / np.linalg.norm(q0)
-    q1 = np.asarray(q1, dtype=np.float64) / np.linalg.norm(q1)
-    d = float(np.dot(q0, q1))
-    if d < 0.0:
-        q1, d = -q1, -d
-    if d > 1.0 - 1e-9:                      # nearly the same: linear, renormalised
-        q = q0 + t * (q1 - q0)
-    else:
-        theta = np.arccos(min(d, 1.0))
-        q = (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
-    return q / np.linalg.norm(q)
+    unit = lambda q: tuple(np.asarray(q, dtype=np.float64) / np.linalg.norm(q))   # noqa: E731
+    return np.array(_slerp_unit(unit(q0), unit(q1), t))
 
 
 # --- frames ---------------------------------------------------------------------------------------
@@ -139,10 +151,20 @@ def frame_of(points: np.ndarray, kind: str) -> PartFrame:
     return principal_frame(points) if kind == "principal" else bbox_frame(points)
 
 
+def blend_frames(origin_a, origin_b, quat_a: tuple, quat_b: tuple, scale_a: float, scale_b: float, t: float,
+                 linear_scale: bool = False) -> PartFrame:
+    """The frame at ``t`` between two frames given by origin, unit quaternion (four floats) and scale:
+    translation linear, rotation slerp (shortest arc), scale geometric, or linear where one end is a
+    point (scale 0, which the geometric rule cannot reach)."""
+    q = quat_a if quat_a == quat_b else _slerp_unit(quat_a, quat_b, t)
+    scale = (1 - t) * scale_a + t * scale_b if linear_scale else scale_a ** (1 - t) * scale_b ** t
+    return PartFrame((1 - t) * origin_a + t * origin_b, _matrix_unit(q), float(scale))
+
+
 def interpolate_frame(a: PartFrame, b: PartFrame, t: float) -> PartFrame:
     """Translation linear, rotation slerp (shortest arc), scale geometric."""
-    q = slerp(quat_from_matrix(a.rotation), quat_from_matrix(b.rotation), t)
-    return PartFrame((1 - t) * a.origin + t * b.origin, matrix_from_quat(q), float(a.scale ** (1 - t) * b.scale ** t))
+    return blend_frames(a.origin, b.origin, tuple(quat_from_matrix(a.rotation)), tuple(quat_from_matrix(b.rotation)),
+                        a.scale, b.scale, t)
 
 
 # --- splitting and pairing ------------------------------------------------------------------------

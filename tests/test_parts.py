@@ -295,7 +295,6 @@ def test_node_frames_from_the_file_turn_a_part_rigidly(tmp_path):
             assert np.allclose(tr.frames[1].rotation, trimesh.transformations.rotation_matrix(
                 np.pi / 2, [0, 1, 0])[:3, :3], atol=1e-9)
         n = len(tr.local[0])
-        from morph.part_morph import tracks_state
         ends, mid = [], None
         for u in (0.0, 0.5, 1.0):
             pos, _, _ = tracks_state(fs.tracks, 0, u)
