@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-ASSETS = Path(os.environ.get("MORPH_ASSETS", Path(__file__).resolve().parents[2] / "shared" / "meshes")).resolve()
+from assets import ASSETS, DUCK_TRICERATOPS  # benchmarks/assets.py
 BIN = Path(sys.executable).parent
-SCENE = f"""
+SCENE = """
 [fit]
 rows = 64
 cols = 128
@@ -39,12 +39,7 @@ frames_per_segment = 23
 quality = "preview"
 width = 256
 height = 192
-[[keyframe]]
-mesh = "{ASSETS}/khronos_duck/Duck.glb"
-yaw = -90.0
-[[keyframe]]
-mesh = "{ASSETS}/quaternius/Triceratops/Triceratops.obj"
-"""
+""" + DUCK_TRICERATOPS
 CHUNKS = (2, 6, 24)
 
 

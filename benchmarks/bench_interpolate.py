@@ -10,14 +10,13 @@ Target: >= 1000 interpolated frames per second on 2 cores (the paper's whole sys
 
 from __future__ import annotations
 
-import os
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ASSETS = Path(os.environ.get("MORPH_ASSETS", Path(__file__).resolve().parents[2] / "shared" / "meshes")).resolve()
+from assets import ASSETS  # benchmarks/assets.py
 SCENE = f"""
 [fit]
 rows = 64

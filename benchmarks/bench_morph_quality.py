@@ -15,14 +15,13 @@
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-ASSETS = Path(os.environ.get("MORPH_ASSETS", Path(__file__).resolve().parents[2] / "shared" / "meshes")).resolve()
-SCENE = f"""
+from assets import DUCK_TRICERATOPS  # benchmarks/assets.py
+SCENE = """
 [fit]
 rows = 64
 cols = 128
@@ -31,12 +30,7 @@ frames_per_segment = 24
 [render]
 width = 256
 height = 192
-[[keyframe]]
-mesh = "{ASSETS}/khronos_duck/Duck.glb"
-yaw = -90.0
-[[keyframe]]
-mesh = "{ASSETS}/quaternius/Triceratops/Triceratops.obj"
-"""
+""" + DUCK_TRICERATOPS
 
 
 def flipped(pos, nor, faces) -> np.ndarray:

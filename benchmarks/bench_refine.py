@@ -8,10 +8,9 @@ angle >= 2 degrees, and the refinement's time; the paper's stage alone and refin
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-ASSETS = Path(os.environ.get("MORPH_ASSETS", Path(__file__).resolve().parents[2] / "shared" / "meshes"))
+from assets import ASSETS  # benchmarks/assets.py
 STAR = ["khronos_duck/Duck.glb", "threejs_leeperrysmith/LeePerrySmith.glb", "keenan_crane/spot/spot_triangulated.obj",
         "keenan_crane/blub/blub_triangulated.obj", "odedstein_meshes/penguin/penguin.obj", "khronos_suzanne/glTF/Suzanne.gltf"]
 HARD = ["quaternius/Vase/Vase.obj", "quaternius/Triceratops/Triceratops.obj", "quaternius/Male_Casual/Male_Casual.obj"]

@@ -10,15 +10,12 @@
 
 from __future__ import annotations
 
-import os
 import resource
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
-ASSETS = Path(os.environ.get("MORPH_ASSETS", Path(__file__).resolve().parents[2] / "shared" / "meshes")).resolve()
+from assets import DUCK_TRICERATOPS  # benchmarks/assets.py
 
 
 def rss_mb() -> float:
@@ -41,8 +38,7 @@ def main() -> None:
         scene_file = Path(tmp) / "duck_triceratops.toml"
         scene_file.write_text(
             '[fit]\nrows = 64\ncols = 128\n[timeline]\nframes_per_segment = 200\n'
-            f'[[keyframe]]\nmesh = "{ASSETS}/khronos_duck/Duck.glb"\nyaw = -90.0\n'
-            f'[[keyframe]]\nmesh = "{ASSETS}/quaternius/Triceratops/Triceratops.obj"\n')
+            + DUCK_TRICERATOPS)
         fs = fit_scene(load_scene(scene_file))
         originals = [original_in_render_frame(m, k) for m, k in zip(fs.meshes, fs.keys)]
         ground = min(float(k.local[:, 1].min()) for k in fs.keys)
