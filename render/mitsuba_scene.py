@@ -69,17 +69,18 @@ def _flat(a, dtype=np.float32):
 
 
 def check_environment_maps(lights) -> None:
-    """One clear error if an environment map cannot be read (checked before any fitting)."""
-    if not any(light.type == "envmap" for light in lights or ()):
+    """One clear error if an environment map cannot be read. :func:`render.sequence.render_sequence`
+    calls it before any fitting; :class:`MorphRenderer` expects readable maps."""
+    files = [light.file for light in lights or () if light.type == "envmap"]
+    if not files:
         return
     mi, _ = backend.load()
-    for light in lights or ():
-        if light.type == "envmap":
-            try:
-                mi.Bitmap(light.file)
-            except Exception as exc:  # Mitsuba raises RuntimeError with its own log line
-                raise MorphInputError(f"{light.file}: cannot read the environment map "
-                                      f"({str(exc).strip().splitlines()[-1]})") from None
+    for f in files:
+        try:
+            mi.Bitmap(f)
+        except Exception as exc:  # Mitsuba raises RuntimeError with its own log line
+            raise MorphInputError(f"{f}: cannot read the environment map "
+                                  f"({str(exc).strip().splitlines()[-1]})") from None
 
 
 class MorphRenderer:
@@ -95,20 +96,18 @@ class MorphRenderer:
         self.thinlens = camera["type"] == "thinlens"
         self.material = material
         self._pixel_uv = None
-        check_environment_maps(lights)
         d = _transforms(mi, morph_scene(camera, ground_y, lights, ground, max_depth))
         # uv_layout = (index, faces, uv, texture): the lattice's UV-mapped twin carries a morphing texture
         # (morph.texture_morph); its vertices are gathered from the lattice's through ``index``
         self.uv_index = None
         if uv_layout is None:
-            d["morph"] = self._mesh("morph", faces, n_vertices, None, vertex_color=True)
+            d["morph"] = self._mesh("morph", faces, n_vertices)
         else:
             self.uv_index, uv_faces, uv, texture = uv_layout
-            d["morph"] = self._uv_mesh("morph", uv_faces, uv, texture)
+            d["morph"] = self._mesh("morph", uv_faces, len(uv), uv=uv, texture=texture, wrap="clamp")
         self.originals = list(originals)
         for i, o in enumerate(self.originals):
-            name = f"original{i}"
-            d[name] = self._mesh(name, o.faces, len(o.vertices), o, vertex_color=o.texture is None)
+            d[f"original{i}"] = self._original_mesh(f"original{i}", o)
         self.scene = mi.load_dict(d, optimize=False)
         self.params = mi.traverse(self.scene)
         self.shown = None
@@ -128,47 +127,44 @@ class MorphRenderer:
             self.params["sensor.focus_distance"] = float(cam.focus_distance)
         self.eye, self.target = np.asarray(cam.eye, float), np.asarray(cam.target, float)
 
-    def _uv_mesh(self, name, faces, uv, texture):
+    def _mesh(self, name, faces, n_vertices, vertices=None, normals=None, uv=None, texture=None, wrap="repeat",
+              colors=None):
+        """A mesh with the principled material: base colour from the linear ``texture`` through ``uv``
+        (Mitsuba's convention, ``v = 0`` at the image's top row), else from per-vertex ``colors`` (grey
+        by default; updated per frame for the morph)."""
         mi = self.mi
         props = mi.Properties()
-        base = {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(texture, dtype=np.float32)), "raw": True,
-                "filter_type": "bilinear", "wrap_mode": "clamp"}
-        props["bsdf"] = mi.load_dict(principled(base, self.material))
-        mesh = mi.Mesh(name, len(uv), len(faces), has_vertex_normals=True, has_vertex_texcoords=True, props=props)
-        params = mi.traverse(mesh)
-        params["faces"] = mi.UInt32(_flat(faces, np.uint32))
-        params["vertex_texcoords"] = mi.Float(_flat(uv))
-        params.update()
-        return mesh
-
-    def _mesh(self, name, faces, n_vertices, original, vertex_color):
-        mi = self.mi
-        props = mi.Properties()
-        if vertex_color:
+        if texture is None:
             base = {"type": "mesh_attribute", "name": "vertex_color"}
         else:
-            # the 8-bit texture is sRGB-encoded: linearised here once, then given to Mitsuba as raw data
-            from morph.color import SRGB8_TO_LINEAR
-            linear = np.ascontiguousarray(SRGB8_TO_LINEAR[original.texture], dtype=np.float32)
-            base = {"type": "bitmap", "bitmap": mi.Bitmap(linear), "raw": True,
-                    "filter_type": "bilinear", "wrap_mode": "repeat"}
+            base = {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(texture, dtype=np.float32)), "raw": True,
+                    "filter_type": "bilinear", "wrap_mode": wrap}
         props["bsdf"] = mi.load_dict(principled(base, self.material))
-        has_uv = original is not None and original.texture is not None
-        mesh = mi.Mesh(name, n_vertices, len(faces), has_vertex_normals=True, has_vertex_texcoords=has_uv, props=props)
+        mesh = mi.Mesh(name, n_vertices, len(faces), has_vertex_normals=True, has_vertex_texcoords=uv is not None,
+                       props=props)
         params = mi.traverse(mesh)
         params["faces"] = mi.UInt32(_flat(faces, np.uint32))
-        if original is not None:
-            params["vertex_positions"] = mi.Float(_flat(original.vertices))
-            params["vertex_normals"] = mi.Float(_flat(original.normals))
-            if has_uv:
-                uv = np.asarray(original.uv, dtype=np.float64).copy()
-                uv[:, 1] = 1.0 - uv[:, 1]           # morph's v is up; Mitsuba's bitmap row 0 is at v = 0
-                params["vertex_texcoords"] = mi.Float(_flat(uv))
+        if vertices is not None:
+            params["vertex_positions"] = mi.Float(_flat(vertices))
+            params["vertex_normals"] = mi.Float(_flat(normals))
+        if uv is not None:
+            params["vertex_texcoords"] = mi.Float(_flat(uv))
         params.update()
-        if vertex_color:
-            colors = np.full((n_vertices, 3), 0.5) if original is None else original.colors
+        if texture is None:
+            colors = np.full((n_vertices, 3), 0.5) if colors is None else colors
             mesh.add_attribute("vertex_color", 3, mi.Float(_flat(np.clip(colors, 0, 1))))
         return mesh
+
+    def _original_mesh(self, name, o: "OriginalMesh"):
+        """A keyframe's source model: its 8-bit sRGB texture linearised here once (given to Mitsuba as
+        raw data) with its UVs flipped to Mitsuba's convention (morph's v is up), or its colours."""
+        if o.texture is None:
+            return self._mesh(name, o.faces, len(o.vertices), o.vertices, o.normals, colors=o.colors)
+        from morph.color import SRGB8_TO_LINEAR
+
+        uv = np.asarray(o.uv, dtype=np.float64).copy()
+        uv[:, 1] = 1.0 - uv[:, 1]
+        return self._mesh(name, o.faces, len(o.vertices), o.vertices, o.normals, uv, SRGB8_TO_LINEAR[o.texture])
 
     def _place(self, name, positions, original=None):
         """Show ``positions`` for mesh ``name``, or hide it (``positions=None``)."""
