@@ -33,16 +33,22 @@ def subframe_times(frame: int, shutter: float, subframes: int) -> list[float]:
     return [frame + shutter * ((k + 0.5) / subframes - 0.5) for k in range(subframes)]
 
 
-def _lattice_at(fs: FittedScene, t: float):
-    """Lattice positions, normals, colours at fractional frame ``t`` (linear between frames)."""
+def _lattice_at(fs: FittedScene, t: float, known: dict):
+    """Lattice positions, normals, colours at fractional frame ``t`` (linear between frames); ``known``
+    keeps the whole frames' states, so a frame's sub-frames interpolate each neighbour once."""
+    def whole(f):
+        if f not in known:
+            known[f] = frame_state(fs, f)[:3]
+        return known[f]
+
     tl = fs.scene.timeline
     t = min(max(t, float(tl.start)), float(tl.last))
     f0 = int(math.floor(t))
     a = t - f0
-    p0, c0, n0, _ = frame_state(fs, f0)
+    p0, c0, n0 = whole(f0)
     if a == 0.0 or f0 >= tl.last:
         return p0, n0, c0
-    p1, c1, n1, _ = frame_state(fs, f0 + 1)
+    p1, c1, n1 = whole(f0 + 1)
     nor = (1 - a) * n0 + a * n1
     nor /= np.maximum(np.linalg.norm(nor, axis=1, keepdims=True), 1e-12)
     return (1 - a) * p0 + a * p1, nor, (1 - a) * c0 + a * c1
@@ -65,13 +71,13 @@ def frame_states(fs: FittedScene, frame: int):
     times = subframe_times(frame, scene.render.shutter, scene.render.subframes)
     if len(times) == 1:
         return [centre], centre, ft
-    states = []
+    states, known = [], {frame: (pos, col, nor)}
     for t in times:
         cam = camera_at(scene.camera, t, tl.frame_count, tl.start)
         if ft.keyframe is not None:
             states.append(ShownState(pos, nor, col, ft.keyframe, cam))
         else:
-            p, nn, c = _lattice_at(fs, t)
+            p, nn, c = _lattice_at(fs, t, known)
             states.append(ShownState(p, nn, c, None, cam, centre.texture))
     return states, centre, ft
 
