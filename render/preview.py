@@ -17,6 +17,7 @@ from __future__ import annotations
 import glob
 import re
 import subprocess
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -39,24 +40,26 @@ def sequence_files(pattern: str) -> list[Path]:
 DISPLAYS = ("srgb", "aces")
 OCIO_CONFIG = "ocio://studio-config-latest"
 OCIO_SOURCE, OCIO_DISPLAY, OCIO_VIEW = "Linear Rec.709 (sRGB)", "sRGB - Display", "ACES 2.0 - SDR 100 nits (Rec.709)"
-_ocio_processor = None
+
+
+@lru_cache(maxsize=1)
+def _aces_processor():
+    import PyOpenColorIO as ocio
+
+    config = ocio.Config.CreateFromFile(OCIO_CONFIG)
+    t = ocio.DisplayViewTransform(src=OCIO_SOURCE, display=OCIO_DISPLAY, view=OCIO_VIEW)
+    return config.getProcessor(t).getDefaultCPUProcessor()
 
 
 def display_transform(rgb: np.ndarray, display: str = "srgb") -> np.ndarray:
     """Linear Rec.709 ``(h, w, 3)`` -> 8-bit display values through the named transform."""
-    global _ocio_processor
     rgb = np.nan_to_num(np.asarray(rgb, dtype=np.float32))
     if display == "srgb":
         return linear_to_srgb8(rgb)
     if display != "aces":
         raise MorphInputError(f"--display: {display!r} is not one of {', '.join(DISPLAYS)}")
-    if _ocio_processor is None:
-        import PyOpenColorIO as ocio
-        config = ocio.Config.CreateFromFile(OCIO_CONFIG)
-        t = ocio.DisplayViewTransform(src=OCIO_SOURCE, display=OCIO_DISPLAY, view=OCIO_VIEW)
-        _ocio_processor = config.getProcessor(t).getDefaultCPUProcessor()
     out = np.ascontiguousarray(np.maximum(rgb, 0.0))
-    _ocio_processor.applyRGB(out)
+    _aces_processor().applyRGB(out)
     return (np.clip(out, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
