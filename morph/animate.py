@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write, check_writable
+from .atomic import atomic_write, atomic_write_json, check_writable
 from .export import export_mesh
 from .gltf import GlbBuilder
 from .errors import MorphInputError
@@ -114,7 +114,7 @@ def _fit_part(mesh, settings, cache_file, label, report_path, frame=None):
         progress(f"{label}: {seconds:.1f} s")
         return lattice, None
     rep = fit_report(fitted, res.lattice, res.stats)
-    atomic_write(report_path, lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=2)))
+    atomic_write_json(report_path, rep)
     progress(f"{label}: chamfer {rep['distance']['chamfer_pct']:.3f}% of the diagonal, {seconds:.1f} s")
     return lattice, rep
 
@@ -368,8 +368,9 @@ def write_gltf(path: Path, fs: FittedScene, fps: float = 24.0) -> Path:
 
 def animate(scene: Scene, frames: list[int], out_dir: str | Path, usd: str | None = None) -> dict:
     out = Path(out_dir)
-    if usd is not None and Path(usd).suffix not in (".usd", ".usda", ".usdc"):
-        raise MorphInputError(f"--usd {usd}: USD files end in .usd, .usda or .usdc")
+    if usd is not None:
+        from .usd_export import check_usd_path
+        check_usd_path(usd)
     check_writable(out / "frames" / "x.ply", "frames")
     check_writable(out / "keyframes" / "x.json", "reports")
     fs = fit_scene(scene, out / "keyframes")

@@ -102,3 +102,11 @@ def atomic_write(path: str | Path, write) -> Path:
             os.unlink(tmp)
         raise
     return p
+
+
+def atomic_write_json(path: str | Path, value) -> Path:
+    """:func:`atomic_write` of ``value`` as indented JSON text (values JSON cannot hold, such as paths,
+    written as strings)."""
+    import json
+
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(value, indent=2, default=str) + "\n"))

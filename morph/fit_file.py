@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import datetime
 import hashlib
-import json
 import sys
 from pathlib import Path
 
 from . import config
-from .atomic import atomic_write, check_writable
+from .atomic import atomic_write_json, check_writable
 from .errors import MorphInputError
 from .export import check_export_path, export_lattice
 from .fit import FitResult, fit
@@ -108,7 +107,7 @@ def fit_file(mesh_path, rows=None, cols=None, texture=None, settings_path=None, 
     if export is not None:
         export_lattice(export, lattice)
     if report is not None:
-        atomic_write(report, lambda tmp: Path(tmp).write_text(json.dumps(rep, indent=2)))
+        atomic_write_json(report, rep)
     if heatmap is not None:
         from .heatmap import write_heatmap
         write_heatmap(heatmap, mesh, lattice)

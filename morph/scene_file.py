@@ -199,10 +199,3 @@ def load_scene(path: str | Path) -> Scene:
                  spec.camera, tuple(lights), spec.ground, spec.material,
                  tuple(k.parts for k in spec.keyframe), tuple(dict(k.rename) for k in spec.keyframe),
                  tuple(spec.part), spec.parts.pairing)
-
-
-def parse_frames(spec: str | None, timeline: Timeline) -> list[int]:
-    """``--frames`` (:mod:`morph.frames`), inside the timeline; None: every frame."""
-    from .frames import select_frames
-
-    return select_frames(timeline, spec)

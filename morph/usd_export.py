@@ -17,14 +17,23 @@ import numpy as np
 from .errors import MorphInputError
 
 
+SUFFIXES = (".usd", ".usda", ".usdc")
+
+
+def check_usd_path(path: str | Path) -> Path:
+    """One clear error, before any work, for a name USD cannot write."""
+    p = Path(path)
+    if p.suffix not in SUFFIXES:
+        raise MorphInputError(f"--usd {p}: USD files end in .usd, .usda or .usdc")
+    return p
+
+
 def write_usd(path: str | Path, fs, frames: list[int], fps: float = 24.0) -> Path:
     from pxr import Sdf, Usd, UsdGeom, Vt
 
     from .animate import frame_state
 
-    p = Path(path)
-    if p.suffix not in (".usd", ".usda", ".usdc"):
-        raise MorphInputError(f"--usd {p}: USD files end in .usd, .usda or .usdc")
+    p = check_usd_path(path)
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     stage.SetStartTimeCode(float(frames[0]))

@@ -89,7 +89,7 @@ def render_on_dask(scheduler: str, scene_path, pattern: str, frames: list[int], 
             finally:
                 fut.release()                  # or Dask recomputes it when its worker goes away
             if res is not None:
-                results.append({**res, "frames": part, "received_epoch": time.time()})
+                results.append({**res, "frames": part})
             if res is not None and res["rc"] == 2:
                 raise MorphInputError(res["stderr"].strip().splitlines()[-1].removeprefix("morph: error: "))
             done_frames += len(part)

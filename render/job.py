@@ -133,21 +133,17 @@ class Progress:
 
 
 def write_frame_log(log_dir: Path, frame_file: Path, record: dict) -> None:
-    from morph.atomic import atomic_write
+    from morph.atomic import atomic_write_json
 
-    log_dir.mkdir(parents=True, exist_ok=True)
-    record = {"frame_file": str(frame_file), "host": socket.gethostname(), "pid": os.getpid(), "argv": sys.argv,
-              "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **record}
-    atomic_write(log_dir / f"{frame_file.stem}.json",
-                 lambda tmp: Path(tmp).write_text(json.dumps(record, indent=2, default=str)))
+    atomic_write_json(log_dir / f"{frame_file.stem}.json", {
+        "frame_file": str(frame_file), "host": socket.gethostname(), "pid": os.getpid(), "argv": sys.argv,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **record})
 
 
 def write_run_log(log_dir: Path, record: dict) -> None:
     """``run.HOST.PID.json``: the phases of one ``morph render`` run (setup, fit, scene load, frames)."""
-    from morph.atomic import atomic_write
+    from morph.atomic import atomic_write_json
 
-    log_dir.mkdir(parents=True, exist_ok=True)
     host = socket.gethostname().split(".")[0]
-    record = {"host": host, "pid": os.getpid(), "argv": sys.argv, **record}
-    atomic_write(log_dir / f"run.{host}.{os.getpid()}.json",
-                 lambda tmp: Path(tmp).write_text(json.dumps(record, indent=2, default=str)))
+    atomic_write_json(log_dir / f"run.{host}.{os.getpid()}.json",
+                      {"host": host, "pid": os.getpid(), "argv": sys.argv, **record})

@@ -22,11 +22,10 @@ the workers.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
-from morph.atomic import atomic_write, check_writable
+from morph.atomic import atomic_write_json, check_writable
 from morph.errors import MorphInputError
 
 NOTIFY_SECONDS = 30
@@ -98,11 +97,11 @@ def write_job_bundle(scene_path, out_dir, frames: str | None = None, chunk: int 
     values = {"SceneFile": str(Path(scene_path).resolve()), "AssetRoot": str(Path(os.environ.get("MORPH_ASSETS", ".")).resolve()),
               "OutputRoot": str(root)}
     template = job_template(Path(scene_path).name, frames, chunk, Path(scene_path).stem)
-    atomic_write(template_path, lambda tmp: Path(tmp).write_text(json.dumps(template, indent=2) + "\n"))
+    atomic_write_json(template_path, template)
     # the job's paths: Deadline Cloud reads parameter_values.json, `openjd run -p file://...` job_params.json
-    atomic_write(bundle / "parameter_values.json", lambda tmp: Path(tmp).write_text(json.dumps(
-        {"parameterValues": [{"name": k, "value": v} for k, v in values.items()]}, indent=2) + "\n"))
+    atomic_write_json(bundle / "parameter_values.json",
+                      {"parameterValues": [{"name": k, "value": v} for k, v in values.items()]})
     params = bundle / "job_params.json"
-    atomic_write(params, lambda tmp: Path(tmp).write_text(json.dumps(values, indent=2) + "\n"))
+    atomic_write_json(params, values)
     return {"bundle": str(bundle), "template": str(template_path), "params": str(params),
             "tasks": -(-len(listed) // chunk), "output_root": str(root)}

@@ -12,7 +12,6 @@ approximation it replaces (the jump of the swap) and the largest geometric dista
 from __future__ import annotations
 
 import hashlib
-import json
 import re
 import time
 from pathlib import Path
@@ -95,8 +94,9 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
 
     from morph import backend
     from morph.animate import fit_scene, write_gltf
-    from morph.atomic import atomic_write, check_writable, clean_stale_temporaries
-    from morph.scene_file import load_scene, parse_frames
+    from morph.atomic import atomic_write, atomic_write_json, check_writable, clean_stale_temporaries
+    from morph.frames import select_frames
+    from morph.scene_file import load_scene
 
     from .denoise import denoise
     from .job import (FramesFailed, Interrupted, Progress, frame_is_complete, job_fingerprint, write_frame_log,
@@ -112,7 +112,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
     pattern = check_pattern(normalise_pattern(pattern))
     scene = load_scene(scene_path)
     check_environment_maps(scene.lights)
-    frames = list(frames) if frames is not None else parse_frames(frames_spec, scene.timeline)
+    frames = list(frames) if frames is not None else select_frames(scene.timeline, frames_spec)
     check_writable(frame_path(pattern, frames[0]), "frames")
     if extras_dir is not None:
         check_writable(extras_dir / "keyframes" / "x.json", "reports")
@@ -245,8 +245,7 @@ def render_sequence(scene_path, pattern: str, frames_spec: str | None = None, ex
         raise FramesFailed(f"{len(out['failed'])} of {len(frames)} frames failed: "
                            f"{','.join(map(str, out['failed']))} (logs in {log_dir})")
     if extras_dir is not None:
-        atomic_write(extras_dir / "swap_jumps.json", lambda tmp: Path(tmp).write_text(json.dumps(
-            {str(k): v for k, v in sorted(jumps.items())}, indent=2)))
+        atomic_write_json(extras_dir / "swap_jumps.json", {str(k): v for k, v in sorted(jumps.items())})
         for k, j in sorted(jumps.items()):
             _progress(f"[swap] keyframe {k} (frame {j['frame']}): original vs approximation differ by "
                       f"{j['mean_abs_rgb']:.4f} mean |RGB|, {100 * j['pixels_over_0.05']:.1f}% of pixels by > 0.05; "
