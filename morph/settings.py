@@ -69,7 +69,12 @@ class FitSettings:
     max_arcs: int = field(default=4, metadata={"doc": "most arcs per slice for automatic division", "range": (2, 64)})
     refine: bool = field(default=True, metadata={
         "doc": "run the refinement stage after the paper's ray shrink (false: the paper's stage alone)"})
-    refine_iterations: int = field(default=12, metadata={"doc": "refinement solves (at most 12: the stiffness schedule)", "range": (0, 12)})
+    refine_method: str = field(default="auto", metadata={
+        "doc": "'auto': a spherical map for one closed genus-0 body, else the envelope; 'spherical' "
+               "(an error for other sources) or 'envelope'",
+        "choices": ("auto", "spherical", "envelope")})
+    refine_iterations: int = field(default=12, metadata={
+        "doc": "solves of the envelope refinement (at most 12: the stiffness schedule)", "range": (0, 12)})
     reference: list[SliceReference] = field(default_factory=tuple, metadata={"doc": "per-slice reference points"})
     arc: list[Arc] = field(default_factory=tuple, metadata={"doc": "manual arc division"})
     destination: list[Destination] = field(default_factory=tuple, metadata={"doc": "explicit destinations"})

@@ -1,0 +1,320 @@
+"""Spherical parametrization of a closed genus-0 triangle mesh (the refinement's map, see
+:mod:`morph.refine`).
+
+Three steps, each a standard method, in NumPy/SciPy:
+
+1. **Conformalized mean-curvature flow** (Kazhdan, Solomon and Ben-Chen 2012, "Can mean-curvature flow
+   be modified to be non-singular?"): ``(M_k + dt K_0) x_{k+1} = M_k x_k`` with the cotangent stiffness
+   ``K_0`` of the input kept fixed and the lumped mass ``M_k`` of the current shape. Unlike plain mean
+   curvature flow it does not pinch necks or limbs; a genus-0 surface flows to a round sphere and the
+   flow is (nearly) conformal, so projecting it onto the sphere gives a map without folds.
+2. **Mobius centring**: the conformal map is unique up to Mobius transformations; we take the one
+   whose area-weighted centroid (by source area) is the sphere's centre, so that no region is squeezed
+   toward one point (the normalisation of Praun & Hoppe 2003 and Baden, Crane and Kazhdan 2018).
+3. **Density equalisation** (the diffusion cartogram of Gastner and Newman 2004, on the sphere as in
+   Lyu, Choi et al. 2024): a conformal map shrinks limbs and cavities (the inside of a vase, the legs of
+   a model) to tiny patches, which a lattice with even spacing on the sphere would miss. We move the
+   sphere's vertices down the gradient of the diffused density ``rho = weight / sphere area`` until
+   every face's share of the sphere equals its share of the (curvature-weighted) surface, with steps
+   small enough never to fold a triangle. The weight favours curved regions: more lattice points go
+   where the detail is.
+
+:func:`locate` finds, for points on the unit sphere, the source triangle and barycentric weights
+(gnomonic projection onto the spherical triangles).
+
+Limits: the input must be one closed, manifold, genus-0 body (:func:`is_sphere_like`); everything is
+invariant under rotating, translating and scaling the input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def is_sphere_like(faces: np.ndarray, n_vertices: int) -> str | None:
+    """``None`` if the (welded) mesh is one closed, manifold, genus-0 body, else why not, in words."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = faces
+    if len(f) == 0:
+        return "no faces"
+    if ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])).any():
+        return "faces with repeated vertices"
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = directed[:, 0] * n_vertices + directed[:, 1]
+    if len(np.unique(key)) != len(key):
+        return "non-manifold or inconsistently oriented edges"
+    rev = directed[:, 1] * n_vertices + directed[:, 0]
+    if not np.isin(rev, key).all():
+        return "boundary edges (open mesh)"
+    used = np.unique(f)
+    g = coo_matrix((np.ones(len(directed)), (directed[:, 0], directed[:, 1])), shape=(n_vertices, n_vertices))
+    n_comp = connected_components(g.tocsr()[used][:, used], directed=False)[0]
+    if n_comp != 1:
+        return f"{n_comp} bodies"
+    euler = len(used) - len(key) // 2 + len(f)
+    if euler != 2:
+        return f"genus {(2 - euler) // 2}"
+    # a vertex whose faces form several fans (two cones touching at a point) is not manifold either
+    return None
+
+
+def _cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3):
+    """Cotangent stiffness matrix ``K`` (positive semi-definite, rows sum to 0) and face areas."""
+    from scipy.sparse import coo_matrix
+
+    n = len(v)
+    t = v[f]
+    area2 = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        i, j, o = f[:, (k + 1) % 3], f[:, (k + 2) % 3], f[:, k]
+        a, b = v[i] - v[o], v[j] - v[o]
+        cot = np.einsum("ij,ij->i", a, b) / np.maximum(area2, 1e-300)
+        w = 0.5 * np.clip(cot, -clip, clip)
+        rows += [i, j]
+        cols += [j, i]
+        vals += [w, w]
+    rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    w = coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
+    deg = np.asarray(w.sum(axis=1)).ravel()
+    from scipy.sparse import diags
+
+    return (diags(deg) - w).tocsr(), 0.5 * area2
+
+
+def _vertex_mass(f: np.ndarray, area: np.ndarray, n: int) -> np.ndarray:
+    return np.bincount(f.ravel(), weights=np.repeat(area / 3.0, 3), minlength=n)
+
+
+def _face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    t = v[f]
+    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+
+
+def _normalise(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
+
+
+def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Faces of a map on the unit sphere that are folded (wound clockwise seen from outside)."""
+    t = s[f]
+    return np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(axis=1)) <= 0
+
+
+def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.2) -> np.ndarray:
+    """Conformalized mean-curvature flow (module doc, step 1), then the central projection onto the unit
+    sphere. ``dt`` is relative to a unit-area surface. Stops early once the projection has no fold."""
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import splu
+
+    n = len(v)
+    area = _face_areas(v, f)
+    x = (v - (_vertex_mass(f, area, n)[:, None] * v).sum(0) / area.sum()) / np.sqrt(area.sum())
+    k0, _ = _cot_stiffness(x, f)
+    s = _normalise(x)
+    for _ in range(steps):
+        area = _face_areas(x, f)
+        m = _vertex_mass(f, area, n)
+        x = splu((diags(m) + dt * k0).tocsc()).solve(m[:, None] * x)
+        area = _face_areas(x, f)
+        m = _vertex_mass(f, area, n)
+        x = (x - (m[:, None] * x).sum(0) / m.sum()) / np.sqrt(area.sum())
+        s = _normalise(x)
+    return s
+
+
+def _mobius(s: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The Mobius transformation of the unit sphere that sends the ball point ``a`` to the centre."""
+    d = s - a
+    num = (1 - a @ a) * d - np.einsum("ij,ij->i", d, d)[:, None] * a
+    return _normalise(num)
+
+
+def mobius_centre(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: int = 30) -> np.ndarray:
+    """Module doc, step 2: the Mobius image of ``s`` whose ``weight``-weighted face centroid is 0."""
+    w = weight / weight.sum()
+    for _ in range(iterations):
+        c = (w[:, None] * _normalise(s[f].mean(axis=1))).sum(0)
+        if np.linalg.norm(c) < 1e-6:
+            break
+        s = _mobius(s, 0.5 * c)
+    return s
+
+
+def _face_gradient(s: np.ndarray, f: np.ndarray, values: np.ndarray):
+    """Gradient ``(m, 3)`` of a piecewise-linear function on the flat triangles of ``s``."""
+    t = s[f]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    a2 = np.maximum(np.linalg.norm(n, axis=1), 1e-300)
+    nu = n / a2[:, None]
+    g = np.zeros((len(f), 3))
+    for k in range(3):
+        e = t[:, (k + 2) % 3] - t[:, (k + 1) % 3]          # edge opposite corner k
+        g += values[f[:, k]][:, None] * np.cross(nu, e)
+    return g / a2[:, None]
+
+
+def _adjacency(f: np.ndarray, n: int):
+    """Row-normalised vertex adjacency (the uniform neighbour mean) as a sparse matrix."""
+    from scipy.sparse import coo_matrix, diags
+
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    a = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    a = ((a + a.T) > 0).astype(np.float64)
+    return (diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a).tocsr()
+
+
+def untangle(s: np.ndarray, f: np.ndarray, adj, allowed: np.ndarray, passes: int = 30):
+    """Unfold the faces of the spherical map ``s`` folded beyond ``allowed`` by moving their corners (and,
+    if needed, their neighbours) to their neighbours' mean; ``None`` if some stay folded."""
+    s = s.copy()
+    grow = None
+    for p in range(passes):
+        bad = sphere_flips(s, f) & ~allowed
+        if not bad.any():
+            return s
+        mask = np.zeros(len(s), dtype=bool)
+        mask[f[bad].ravel()] = True
+        if p >= passes // 2:     # stubborn: relax a wider patch
+            mask = (adj @ mask.astype(np.float64)) > 0
+        idx = np.flatnonzero(mask)
+        s[idx] = _normalise(adj[idx] @ s)
+    return None
+
+
+def _inversion_step(s, f, vel, n) -> np.ndarray:
+    """Per vertex, the smallest step ``t > 0`` at which an incident face of ``s + t vel`` has zero
+    signed area (``inf`` if none): the roots of ``A0 + A1 t + A2 t^2`` per face."""
+    p, u = s[f], vel[f]
+    c = p.sum(axis=1)
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    d1, d2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
+    a0 = np.einsum("ij,ij->i", np.cross(e1, e2), c)
+    a1 = np.einsum("ij,ij->i", np.cross(e1, d2) + np.cross(d1, e2), c)
+    a2 = np.einsum("ij,ij->i", np.cross(d1, d2), c)
+    t = np.full(len(f), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = a1 * a1 - 4 * a2 * a0
+        sq = np.sqrt(np.maximum(disc, 0))
+        for r in ((-a1 - sq) / (2 * a2), (-a1 + sq) / (2 * a2)):
+            ok = (disc >= 0) & (np.abs(a2) > 1e-300) & (r > 0)
+            t = np.where(ok, np.minimum(t, r), t)
+        lin = (np.abs(a2) <= 1e-300) & (a1 != 0)
+        r = -a0 / a1
+        t = np.where(lin & (r > 0), np.minimum(t, r), t)
+    out = np.full(n, np.inf)
+    np.minimum.at(out, f.ravel(), np.repeat(t, 3))
+    return out
+
+
+def _log_density(s, f, w) -> np.ndarray:
+    """Per vertex ``log`` of (one-ring share of the weight) / (one-ring share of the sphere)."""
+    a = _face_areas(s, f)
+    n = len(s)
+    num = np.bincount(f.ravel(), weights=np.repeat(w, 3), minlength=n)
+    den = np.bincount(f.ravel(), weights=np.repeat(a / a.sum(), 3), minlength=n)
+    return np.log(np.maximum(num, 1e-300) / np.maximum(den, 1e-300))
+
+
+def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: int = 30,
+                     stages: int = 5, tol: float = 0.25) -> tuple[np.ndarray, dict]:
+    """Module doc, step 3. Each iteration solves the Poisson problem ``Laplace psi = phi - mean(phi)``
+    for the log density ``phi`` (a vertex's share of ``weight`` over its share of the sphere) on the
+    current map and moves the vertices along ``grad psi``: to first order that changes the log area of
+    every region by its excess, so compressed regions open up and stretched ones close (Moser's
+    construction; a diffusion cartogram integrates the same flow). The target density goes from the
+    map's own to ``weight`` over the first ``stages`` iterations (continuation). The step is one for
+    all vertices: half the largest before all but the worst 0.5% of faces would invert (a face's signed
+    area is quadratic in the step); faces it still folds are untangled locally, else the step is halved.
+    Stops when the 5-95% spread of ``phi`` is below ``tol`` or no step is possible. Returns the map and
+    ``{"iterations", "density_spread"}``; the map never has more folded faces than it started with."""
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import splu
+
+    n = len(s)
+    w1 = np.log(np.maximum(weight / weight.sum(), 1e-300))
+    a0 = _face_areas(s, f)
+    w0 = np.log(np.maximum(a0 / a0.sum(), 1e-300))
+    adj = _adjacency(f, n)
+    it, spread = 0, np.inf
+    for it in range(1, iterations + 1):
+        t = min(1.0, it / stages)
+        w = np.exp(t * w1 + (1 - t) * w0)
+        phi = _log_density(s, f, w / w.sum())
+        a = _face_areas(s, f)
+        m = _vertex_mass(f, a, n)
+        lo, hi = np.percentile(phi, [5, 95])
+        spread = float(hi - lo)
+        if spread < tol and t == 1.0:
+            break
+        k, _ = _cot_stiffness(s, f)
+        excess = phi - (m * phi).sum() / m.sum()
+        psi = splu((k + 1e-8 * diags(m)).tocsc()).solve(-m * excess)
+        g = _face_gradient(s, f, psi)
+        vel = np.zeros((n, 3))
+        np.add.at(vel, f.ravel(), np.repeat(g * a[:, None], 3, axis=0))
+        vel /= np.maximum(3 * m, 1e-300)[:, None]
+        vel -= np.einsum("ij,ij->i", vel, s)[:, None] * s          # tangent to the sphere
+        folded_before = sphere_flips(s, f)
+        step = min(1.0, 0.5 * float(np.percentile(_inversion_step(s, f, vel, n), 0.5)))
+        for _ in range(10):
+            s_new = untangle(_normalise(s + step * vel), f, adj, folded_before)
+            if s_new is not None:
+                break
+            step *= 0.5
+        else:
+            break
+        s = s_new
+    return s, {"iterations": it, "density_spread": spread}
+
+
+def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8):
+    """Source face ``(q,)`` and barycentrics ``(q, 3)`` of unit vectors ``queries`` on the spherical map
+    ``s`` (central projection onto each candidate triangle's plane; the nearest candidate is clamped
+    where none contains the query)."""
+    from scipy.spatial import cKDTree
+
+    centres = _normalise(s[f].mean(axis=1))
+    tree = cKDTree(centres)
+    q = len(queries)
+    face = np.full(q, -1, dtype=np.int64)
+    bary = np.zeros((q, 3))
+    todo = np.arange(q)
+    for kk in (k, 64):
+        if not len(todo):
+            break
+        _, cand = tree.query(queries[todo], k=min(kk, len(f)))
+        cand = np.atleast_2d(cand)
+        t = s[f[cand]]                                     # (q, k, 3 corners, 3)
+        u = queries[todo][:, None, :]
+        e1, e2 = t[:, :, 1] - t[:, :, 0], t[:, :, 2] - t[:, :, 0]
+        nrm = np.cross(e1, e2)
+        denom = np.einsum("qkd,qkd->qk", nrm, np.broadcast_to(u, nrm.shape))
+        lam = np.einsum("qkd,qkd->qk", nrm, t[:, :, 0]) / np.where(np.abs(denom) > 1e-300, denom, 1e-300)
+        p = lam[..., None] * u - t[:, :, 0]
+        d00, d01, d11 = (np.einsum("qkd,qkd->qk", e1, e1), np.einsum("qkd,qkd->qk", e1, e2),
+                         np.einsum("qkd,qkd->qk", e2, e2))
+        d20, d21 = np.einsum("qkd,qkd->qk", p, e1), np.einsum("qkd,qkd->qk", p, e2)
+        det = np.maximum(d00 * d11 - d01 * d01, 1e-300)
+        b1 = (d11 * d20 - d01 * d21) / det
+        b2 = (d00 * d21 - d01 * d20) / det
+        b0 = 1 - b1 - b2
+        inside = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9) & (denom > 0)
+        ok = inside.any(axis=1)
+        pick = np.argmax(inside, axis=1)
+        r = np.arange(len(todo))
+        sel = todo[ok]
+        face[sel] = cand[r[ok], pick[ok]]
+        bary[sel] = np.stack([b0, b1, b2], -1)[r[ok], pick[ok]]
+        if kk == 64 or ok.all():
+            rest = todo[~ok]
+            if len(rest):   # folded neighbourhood: the nearest candidate, clamped
+                b = np.clip(np.stack([b0, b1, b2], -1)[r[~ok], 0], 0, None)
+                face[rest] = cand[r[~ok], 0]
+                bary[rest] = b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
+            todo = np.array([], dtype=np.int64)
+        else:
+            todo = todo[~ok]
+    return face, bary
