@@ -33,9 +33,38 @@ import numpy as np
 
 from .attributes import attributes_at
 from .closest import ClosestPointIndex
+from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
 from .refine_envelope import refine_envelope
 from . import spherical
+from .sphere_mesh import SphereMesh, sphere_mesh
+
+
+#: the most a surface normal should turn between neighbouring lattice points, radians (density_weight)
+CURVATURE_TURN = 0.5
+
+
+#: at most this many times the even share of lattice points per area (noisy curvature of slivers)
+MAX_DENSITY_GAIN = 16.0
+
+
+#: a conformal map whose 5-95% spread of log density (against the wanted density) exceeds this is not
+#: equalised (tiny triangles of squeezed limbs); the envelope refinement is used instead
+MAX_CONFORMAL_SPREAD = 18.0
+
+#: a spherical map that leaves more of the source than this farther than 0.5% of the diagonal from the
+#: lattice is compared with the envelope refinement, and the better of the two is kept
+MAX_UNCOVERED = 0.03
+
+
+def uncovered_share(mesh, lattice: Lattice, samples: int = 4096) -> float:
+    """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal from
+    the lattice: the fit report's ``uncovered_area_share`` on fewer samples."""
+    from .closest import sample_surface
+
+    pts, _ = sample_surface(mesh.vertices, mesh.faces, samples, seed=3)
+    d = ClosestPointIndex(lattice.positions, lattice.faces).query(pts).distance
+    return float((d > 0.005 * mesh.diagonal).mean())
 
 
 def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -45,23 +74,76 @@ def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray
     return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
 
 
-def refine_spherical(mesh, lattice: Lattice, settings) -> tuple[Lattice, dict]:
-    """The spherical-map refinement (module doc); ``(new lattice, stats)``."""
-    t0 = time.perf_counter()
-    v, f = mesh.welded
+def max_curvature(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Largest absolute principal curvature per vertex ``(n,)``, from the cotangent mean curvature
+    ``H = |K x| / 2A`` and the angle-defect Gaussian curvature ``G``: ``|H| + sqrt(max(H^2 - G, 0))``."""
+    k, area = spherical._cot_stiffness(v, f, clip=spherical.COT_CLIP, lo=0.0)
+    n = len(v)
+    m = np.maximum(spherical._vertex_mass(f, area, n), 1e-300)
+    h = np.linalg.norm(k @ v, axis=1) / (2 * m)
+    t = v[f]
+    defect = np.full(n, 2 * np.pi)
+    for c in range(3):
+        a, b = t[:, (c + 1) % 3] - t[:, c], t[:, (c + 2) % 3] - t[:, c]
+        cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        np.subtract.at(defect, f[:, c], np.arccos(np.clip(cos, -1, 1)))
+    g = defect / m
+    return h + np.sqrt(np.maximum(h * h - g, 0))
+
+
+def density_weight(v: np.ndarray, f: np.ndarray, n_points: int, normal_turn: float = CURVATURE_TURN) -> np.ndarray:
+    """Per face of the mapped mesh, the share of lattice points it should get: its area times
+    ``(kappa h / normal_turn)^2`` clipped to ``[1, MAX_DENSITY_GAIN]``, where ``h`` is the lattice spacing
+    if the points were spread evenly and ``kappa`` the face's largest curvature. Where an even lattice
+    would let the normal turn by more than ``normal_turn`` radians from one point to the next, points are
+    packed closer (a big triangle across a horn or a crease otherwise lies on its side). Dimensionless:
+    invariant under scaling."""
     area = spherical._face_areas(v, f)
+    kappa = max_curvature(v, f)[f].mean(axis=1)
+    h = np.sqrt(area.sum() / n_points)
+    return area * np.clip((kappa * h / normal_turn) ** 2, 1.0, MAX_DENSITY_GAIN)
+
+
+def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
+                     closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:
+    """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
+    or ``(None, why not)`` where the conformal map is unusable."""
+    t0 = time.perf_counter()
+    v, f, source_face = sm.vertices, sm.faces, sm.source_face
     s = spherical.conformal_flow(v, f)
-    s = spherical.mobius_centre(s, f, area)
-    s, eq = spherical.equalise_density(s, f, area)
+    s = spherical.mobius_centre(s, f, spherical._face_areas(v, f))
+    weight = density_weight(v, f, lattice.n_points)
+    folds = int(spherical.sphere_flips(s, f).sum())
+    lo, hi = np.percentile(spherical._log_density(s, f, weight / weight.sum()), [5, 95])
+    if folds or hi - lo > MAX_CONFORMAL_SPREAD or not np.isfinite(s).all():
+        return None, (f"the conformal map folds {folds} faces" if folds else
+                      f"the conformal map squeezes limbs by e^{hi - lo:.0f}, more than density equalisation can open")
+    s, eq = spherical.equalise_density(s, f, weight)
     t_map = time.perf_counter()
-    hit = lattice.face >= 0
-    hit_sphere = spherical._normalise(np.einsum("kj,kjd->kd", lattice.bary[hit], s[f[lattice.face[hit]]]))
+    # the stage-1 hits on faces the map keeps fix its rotation
+    own = np.full(len(mesh.faces), -1, dtype=np.int64)
+    own[source_face[source_face >= 0]] = np.flatnonzero(source_face >= 0)
+    hit = (lattice.face >= 0) & (own[np.maximum(lattice.face, 0)] >= 0)
+    hit_sphere = spherical._normalise(np.einsum("kj,kjd->kd", lattice.bary[hit], s[f[own[lattice.face[hit]]]]))
     directions = unit_points(lattice.rows, lattice.cols) @ lattice.ellipsoid.world_from_local.T
     rot = frame_rotation(hit_sphere, directions[hit])
-    face, bary = spherical.locate(s, f, directions @ rot)
-    positions = np.einsum("kj,kjd->kd", bary, mesh.vertices[mesh.faces[face]])
-    status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
+    closest = closest or ClosestPointIndex(mesh.vertices, mesh.faces)
+
+    def place(q):
+        """Positions on the repaired mesh and the source face and barycentrics of their attributes."""
+        pf, pb = spherical.locate(s, f, q)
+        pos = np.einsum("kj,kjd->kd", pb, v[f[pf]])
+        sf = source_face[pf].copy()
+        fill = sf < 0
+        if fill.any():   # on a face that closes a hole: the attributes of the closest source point
+            c = closest.query(pos[fill])
+            pb = pb.copy()
+            sf[fill], pb[fill] = c.face, c.bary
+        return pos, sf, pb
+
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
+    positions, face, bary = place(directions @ rot)
+    status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
         status[keep] = lattice.status[keep]
@@ -73,19 +155,35 @@ def refine_spherical(mesh, lattice: Lattice, settings) -> tuple[Lattice, dict]:
                            "density equalisation), turned to the stage-1 hits",
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
+                 "repairs": list(sm.notes), "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
 
 
 def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:
-    """Refine ``lattice`` onto ``mesh`` (module doc); returns ``(new lattice, stats dict)``."""
-    v, f = mesh.welded
-    why = spherical.is_sphere_like(f, len(v))
-    if why is None and settings.refine_method in ("auto", "spherical"):
-        return refine_spherical(mesh, lattice, settings)
-    if settings.refine_method == "spherical":
-        from .errors import MorphInputError
+    """Refine ``lattice`` onto ``mesh`` (module doc); returns ``(new lattice, stats dict)``.
 
-        raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' needs one closed genus-0 body ({why})")
-    out, stats = refine_envelope(mesh, lattice, settings, closest)
-    stats["why_not_spherical"] = why or "refine_method = 'envelope'"
-    return out, stats
+    ``refine_method = "auto"``: the spherical map where the source can be made one closed genus-0 body
+    and its conformal map is usable; where that map still leaves more than ``MAX_UNCOVERED`` of the area
+    uncovered, the envelope refinement is run too and the one covering more is kept.
+    """
+    method = settings.refine_method
+    out, stats = None, "refine_method = 'envelope'"
+    if method != "envelope":
+        sm, stats = sphere_mesh(*mesh.welded)
+        if sm is not None:
+            out, stats = refine_spherical(mesh, lattice, settings, sm, closest)
+        if out is None and method == "spherical":
+            raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
+    if out is not None:
+        stats["uncovered_check"] = uncovered_share(mesh, out)
+        if method == "spherical" or stats["uncovered_check"] <= MAX_UNCOVERED:
+            return out, stats
+        other, other_stats = refine_envelope(mesh, lattice, settings, closest)
+        other_stats["uncovered_check"] = uncovered_share(mesh, other)
+        if other_stats["uncovered_check"] >= stats["uncovered_check"]:
+            stats["envelope_uncovered_check"] = other_stats["uncovered_check"]
+            return out, stats
+        why = f"the spherical map left {100 * stats['uncovered_check']:.1f}% of the area uncovered"
+        return other, {**other_stats, "why_not_spherical": why}
+    out, other_stats = refine_envelope(mesh, lattice, settings, closest)
+    return out, {**other_stats, "why_not_spherical": stats}

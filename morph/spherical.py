@@ -31,6 +31,10 @@ from __future__ import annotations
 import numpy as np
 
 
+#: largest cotangent weight of the flow (a sliver's near-infinite cotangent is cut here)
+COT_CLIP = 20.0
+
+
 def is_sphere_like(faces: np.ndarray, n_vertices: int) -> str | None:
     """``None`` if the (welded) mesh is one closed, manifold, genus-0 body, else why not, in words."""
     from scipy.sparse import coo_matrix
@@ -60,7 +64,7 @@ def is_sphere_like(faces: np.ndarray, n_vertices: int) -> str | None:
     return None
 
 
-def _cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3):
+def _cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3, lo: float | None = None):
     """Cotangent stiffness matrix ``K`` (positive semi-definite, rows sum to 0) and face areas."""
     from scipy.sparse import coo_matrix
 
@@ -72,7 +76,7 @@ def _cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3):
         i, j, o = f[:, (k + 1) % 3], f[:, (k + 2) % 3], f[:, k]
         a, b = v[i] - v[o], v[j] - v[o]
         cot = np.einsum("ij,ij->i", a, b) / np.maximum(area2, 1e-300)
-        w = 0.5 * np.clip(cot, -clip, clip)
+        w = 0.5 * np.clip(cot, -clip if lo is None else lo, clip)
         rows += [i, j]
         cols += [j, i]
         vals += [w, w]
@@ -82,6 +86,13 @@ def _cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3):
     from scipy.sparse import diags
 
     return (diags(deg) - w).tocsr(), 0.5 * area2
+
+
+def _solver(matrix):
+    """A direct solver of a symmetric positive-definite sparse system (SuperLU in symmetric mode)."""
+    from scipy.sparse.linalg import splu
+
+    return splu(matrix.tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True}).solve
 
 
 def _vertex_mass(f: np.ndarray, area: np.ndarray, n: int) -> np.ndarray:
@@ -107,17 +118,17 @@ def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.
     """Conformalized mean-curvature flow (module doc, step 1), then the central projection onto the unit
     sphere. ``dt`` is relative to a unit-area surface. Stops early once the projection has no fold."""
     from scipy.sparse import diags
-    from scipy.sparse.linalg import splu
 
     n = len(v)
     area = _face_areas(v, f)
     x = (v - (_vertex_mass(f, area, n)[:, None] * v).sum(0) / area.sum()) / np.sqrt(area.sum())
-    k0, _ = _cot_stiffness(x, f)
+    # non-negative, bounded weights: slivers of low-poly models would make the flow unstable
+    k0, _ = _cot_stiffness(x, f, clip=COT_CLIP, lo=0.0)
     s = _normalise(x)
     for _ in range(steps):
         area = _face_areas(x, f)
         m = _vertex_mass(f, area, n)
-        x = splu((diags(m) + dt * k0).tocsc()).solve(m[:, None] * x)
+        x = _solver(diags(m) + dt * k0)(m[:, None] * x)
         area = _face_areas(x, f)
         m = _vertex_mass(f, area, n)
         x = (x - (m[:, None] * x).sum(0) / m.sum()) / np.sqrt(area.sum())
@@ -170,7 +181,6 @@ def untangle(s: np.ndarray, f: np.ndarray, adj, allowed: np.ndarray, passes: int
     """Unfold the faces of the spherical map ``s`` folded beyond ``allowed`` by moving their corners (and,
     if needed, their neighbours) to their neighbours' mean; ``None`` if some stay folded."""
     s = s.copy()
-    grow = None
     for p in range(passes):
         bad = sphere_flips(s, f) & ~allowed
         if not bad.any():
@@ -218,6 +228,10 @@ def _log_density(s, f, w) -> np.ndarray:
     return np.log(np.maximum(num, 1e-300) / np.maximum(den, 1e-300))
 
 
+#: the equalisation stops once four iterations improved the density spread by less than this share
+STALL = 0.03
+
+
 def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: int = 30,
                      stages: int = 5, tol: float = 0.25) -> tuple[np.ndarray, dict]:
     """Module doc, step 3. Each iteration solves the Poisson problem ``Laplace psi = phi - mean(phi)``
@@ -228,17 +242,16 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     map's own to ``weight`` over the first ``stages`` iterations (continuation). The step is one for
     all vertices: half the largest before all but the worst 0.5% of faces would invert (a face's signed
     area is quadratic in the step); faces it still folds are untangled locally, else the step is halved.
-    Stops when the 5-95% spread of ``phi`` is below ``tol`` or no step is possible. Returns the map and
+    Stops when the 5-95% spread of ``phi`` is below ``tol``, stalls (``STALL``) or no step is possible. Returns the map and
     ``{"iterations", "density_spread"}``; the map never has more folded faces than it started with."""
     from scipy.sparse import diags
-    from scipy.sparse.linalg import splu
 
     n = len(s)
     w1 = np.log(np.maximum(weight / weight.sum(), 1e-300))
     a0 = _face_areas(s, f)
     w0 = np.log(np.maximum(a0 / a0.sum(), 1e-300))
     adj = _adjacency(f, n)
-    it, spread = 0, np.inf
+    it, spread, history = 0, np.inf, []
     for it in range(1, iterations + 1):
         t = min(1.0, it / stages)
         w = np.exp(t * w1 + (1 - t) * w0)
@@ -247,11 +260,12 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
         m = _vertex_mass(f, a, n)
         lo, hi = np.percentile(phi, [5, 95])
         spread = float(hi - lo)
-        if spread < tol and t == 1.0:
+        history.append(spread)
+        if it >= stages and (spread < tol or (it >= stages + 4 and history[-5] - spread < STALL * history[-5])):
             break
         k, _ = _cot_stiffness(s, f)
         excess = phi - (m * phi).sum() / m.sum()
-        psi = splu((k + 1e-8 * diags(m)).tocsc()).solve(-m * excess)
+        psi = _solver(k + 1e-8 * diags(m))(-m * excess)
         g = _face_gradient(s, f, psi)
         vel = np.zeros((n, 3))
         np.add.at(vel, f.ravel(), np.repeat(g * a[:, None], 3, axis=0))
