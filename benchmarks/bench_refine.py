@@ -1,7 +1,8 @@
 """Refinement benchmark (issue: faithful approximations of hard shapes). Prints, at 64x128, for the two
 tiers of meshes and the shapes a genus-0 lattice cannot cover: Chamfer, Hausdorff, F-score at 0.5%,
 mean normal deviation, uncovered area, flipped and degenerate faces, share of triangles with a minimum
-angle >= 2 degrees, and the refinement's time; the paper's stage alone and refined.
+angle >= 2 degrees, the refinement's time and method (``sph``: spherical map, ``env``: envelope, with
+the reason); the paper's stage alone and refined, and whether each tier's thresholds hold.
 
     MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py
 """
@@ -18,6 +19,19 @@ OTHER = ["keenan_crane/bob/bob_tri.obj", "trimesh_models/octagonal_pocket.ply", 
          "quaternius/Bucket/Bucket.obj"]
 
 
+# the issue's thresholds: Chamfer and Hausdorff in % of the diagonal, F-score at 0.5%, mean normal deviation
+STAR_LIMITS = {"chamfer": 0.1, "hausdorff": 2.0, "fscore": 0.97, "normals": 8.0}
+HARD_LIMITS = {"chamfer": 0.3, "hausdorff": 5.0, "fscore": 0.90, "normals": 12.0}
+
+
+def passes(d: dict, q: dict, limits: dict) -> dict:
+    """Which of the issue's thresholds a report meets."""
+    return {"chamfer": d["chamfer_pct"] <= limits["chamfer"], "hausdorff": d["hausdorff_pct"] <= limits["hausdorff"],
+            "F": d["fscore_0.5pct"]["f"] >= limits["fscore"], "normals": d["normal_deviation_deg"]["mean"] <= limits["normals"],
+            "flipped": q["flipped"] == 0, "degenerate": q["degenerate"] == 0,
+            "angles": q["share_min_angle_ge_2deg"] >= 0.99}
+
+
 def main() -> None:
     from morph.fit import fit
     from morph.fit_file import topology_warnings
@@ -26,19 +40,26 @@ def main() -> None:
     from morph.settings import FitSettings
 
     print(f"{'mesh':24} {'stage':7} {'chamf%':>7} {'haus%':>6} {'F@.5%':>6} {'nrm':>5} {'uncov':>6} {'flip':>5} "
-          f"{'degen':>5} {'ang>=2':>6} {'ms':>6}")
-    for tier, names in (("star-like", STAR), ("concave/limbs", HARD), ("not genus-0 / open / bodies", OTHER)):
+          f"{'degen':>5} {'ang>=2':>6} {'ms':>6} method / thresholds")
+    for tier, names, limits in (("star-like", STAR, STAR_LIMITS), ("concave/limbs", HARD, HARD_LIMITS),
+                                ("not genus-0 / open / bodies", OTHER, None)):
         print(f"-- {tier}")
         for rel in names:
             mesh = load_mesh(ASSETS / rel)
             for refine in (False, True):
                 res = fit(mesh, FitSettings(refine=refine))
                 rep = fit_report(mesh, res.lattice, res.stats)
-                d, q = rep["distance"], rep["quality"]
+                d, q, r = rep["distance"], rep["quality"], res.stats.refine
+                how = ""
+                if refine:
+                    how = ("sph" if "why_not_spherical" not in r else f"env ({r['why_not_spherical']})")
+                    if limits is not None:
+                        failed = [k for k, ok in passes(d, q, limits).items() if not ok]
+                        how += "  all met" if not failed else "  missed: " + ", ".join(failed)
                 print(f"{Path(rel).stem[:24]:24} {'refined' if refine else 'paper':7} {d['chamfer_pct']:7.3f} "
                       f"{d['hausdorff_pct']:6.2f} {d['fscore_0.5pct']['f']:6.3f} {d['normal_deviation_deg']['mean']:5.1f} "
                       f"{d['uncovered_area_share']:6.3f} {q['flipped']:5d} {q['degenerate']:5d} "
-                      f"{q['share_min_angle_ge_2deg']:6.3f} {res.stats.refine.get('time_ms', 0):6.0f}")
+                      f"{q['share_min_angle_ge_2deg']:6.3f} {r.get('time_ms', 0):6.0f} {how}")
             for w in topology_warnings(mesh):
                 print(f"   warning: {w}")
 

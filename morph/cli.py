@@ -130,6 +130,8 @@ def main(argv=None) -> int:
                 out = Path(args.mesh).stem + ".lattice.npz"
             _, rep = fit_file(args.mesh, args.rows, args.cols, args.texture, args.settings, out, args.export,
                               args.report, args.heatmap, args.stage)
+            for w in rep["warnings"]:
+                print(f"morph: warning: {w}", file=sys.stderr)
             if not args.quiet:
                 from .report import summary
                 print(summary(rep))

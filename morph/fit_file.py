@@ -87,11 +87,16 @@ def fit_file(mesh_path, rows=None, cols=None, texture=None, settings_path=None, 
     result.stats.warnings[:0] = topology_warnings(mesh)
     from .report import fit_report
     rep = fit_report(mesh, result.lattice, result.stats)
-    if rep["distance"]["uncovered_area_share"] > 0.01 and result.stats.warnings:
+    refined = result.stats.refine or {}
+    for note in refined.get("repairs", ()):
+        result.stats.warnings.append(f"{mesh.path}: for the spherical map: {note}")
+    if "why_not_spherical" in refined:
+        result.stats.warnings.append(f"{mesh.path}: refined as an envelope ({refined['why_not_spherical']})")
+    if result.stats.warnings or rep["distance"]["uncovered_area_share"] > 0.01:
         result.stats.warnings.append(
-            f"{100 * rep['distance']['uncovered_area_share']:.1f}% of the source area is farther than 0.5% of the "
-            "diagonal from the lattice")
-        rep["warnings"] = list(result.stats.warnings)
+            f"{mesh.path}: {100 * rep['distance']['uncovered_area_share']:.1f}% of the source area is uncovered "
+            "(farther than 0.5% of the diagonal from the lattice)")
+    rep["warnings"] = list(result.stats.warnings)
     from . import backend
     provenance = {"source": str(mesh_path), "source_sha256": sha256_of(mesh_path),
                   "texture": None if texture is None else str(texture),

@@ -57,7 +57,7 @@ MAX_CONFORMAL_SPREAD = 18.0
 MAX_UNCOVERED = 0.03
 
 
-def uncovered_share(mesh, lattice: Lattice, samples: int = 4096) -> float:
+def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
     """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal from
     the lattice: the fit report's ``uncovered_area_share`` on fewer samples."""
     from .closest import sample_surface
@@ -65,6 +65,47 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 4096) -> float:
     pts, _ = sample_surface(mesh.vertices, mesh.faces, samples, seed=3)
     d = ClosestPointIndex(lattice.positions, lattice.faces).query(pts).distance
     return float((d > 0.005 * mesh.diagonal).mean())
+
+
+#: how far the rings may move from their even latitudes toward those of their stage-1 hits (tried in
+#: this order after 0), and how much more uncovered area that may cost
+LAYOUT_PULLS = (0.5, 1.0)
+LAYOUT_SLACK = 0.005
+
+
+def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols: int, pull: float) -> np.ndarray:
+    """Polar angle ``(rows,)`` of each lattice ring on the map: the median polar angle (in the lattice
+    frame) of the ring's stage-1 hits, made increasing and blended with the even spacing by ``pull``.
+    This keeps the paper's layout: ring ``r`` lies where the paper's slice ``r`` cut the model, on every
+    model, so rows of different heads land on corresponding heights."""
+    even = np.pi * (np.arange(rows) + 1) / (rows + 1)
+    ring = hit_index // cols
+    on_ring = ring < rows
+    theta = np.arccos(np.clip(hit_local[on_ring, 1], -1, 1))
+    r = ring[on_ring]
+    med = np.full(rows, np.nan)
+    for k in np.unique(r):
+        med[k] = np.median(theta[r == k])
+    known = np.flatnonzero(np.isfinite(med))
+    if len(known) < 2:
+        return even
+    med = np.interp(np.arange(rows), known, med[known])
+    # increasing, with at least a tenth of the even spacing between rings, and off the poles
+    gap = 0.1 * np.pi / (rows + 1)
+    med = np.maximum.accumulate(np.maximum(med, gap * (np.arange(rows) + 1)))
+    med = np.minimum(med, np.pi - gap * (rows - np.arange(rows)))
+    for k in range(1, rows):
+        med[k] = max(med[k], med[k - 1] + gap)
+    return (1 - pull) * even + pull * med
+
+
+def lattice_directions(theta: np.ndarray, cols: int) -> np.ndarray:
+    """Unit directions ``(rows*cols+2, 3)`` of the lattice points in its local frame for ring polar
+    angles ``theta`` (the layout of :func:`morph.lattice.unit_points`)."""
+    phi = 2 * np.pi * np.arange(cols) / cols
+    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
+    ring = np.stack([st * np.cos(phi), np.broadcast_to(ct, (len(theta), cols)), st * np.sin(phi)], axis=-1)
+    return np.concatenate([ring.reshape(-1, 3), [[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]]])
 
 
 def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -141,8 +182,21 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             sf[fill], pb[fill] = c.face, c.bary
         return pos, sf, pb
 
+    # the rings as near the paper's slices as coverage allows (ring_latitudes): the strongest pull
+    # whose lattice leaves at most LAYOUT_SLACK more of the area uncovered than the even rings
+    hit_local = hit_sphere @ rot.T @ lattice.ellipsoid.world_from_local
+    base = None
+    for pull in (0.0,) + LAYOUT_PULLS:
+        theta = ring_latitudes(hit_local, np.flatnonzero(hit), lattice.rows, lattice.cols, pull)
+        d = lattice_directions(theta, lattice.cols) @ lattice.ellipsoid.world_from_local.T
+        placed = place(d @ rot)
+        share = uncovered_share(mesh, lattice.replace(positions=placed[0]))
+        if base is None:
+            base, best = share, (pull, share, placed)
+        elif share <= base + LAYOUT_SLACK:
+            best = (pull, share, placed)
+    pull, share, (positions, face, bary) = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
-    positions, face, bary = place(directions @ rot)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
@@ -154,6 +208,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     return out, {"method": "spherical map (conformalized mean-curvature flow, Mobius centring, "
                            "density equalisation), turned to the stage-1 hits",
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
+                 "layout_pull": pull, "uncovered_check": share,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
                  "repairs": list(sm.notes), "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
@@ -175,7 +230,6 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:
-        stats["uncovered_check"] = uncovered_share(mesh, out)
         if method == "spherical" or stats["uncovered_check"] <= MAX_UNCOVERED:
             return out, stats
         other, other_stats = refine_envelope(mesh, lattice, settings, closest)

@@ -159,5 +159,4 @@ def summary(report: dict) -> str:
         f"  faces: {q['degenerate']} degenerate, {q.get('flipped', 0)} flipped, min angle p1 {q['min_angle_deg']['p1']:.2f} deg",
         "  time: " + ", ".join(f"{k} {v:.0f} ms" for k, v in report["timings_ms"].items()),
     ]
-    lines += [f"  warning: {w}" for w in report["warnings"]]
     return "\n".join(lines)

@@ -128,9 +128,8 @@ def test_acceptance_meshes(assets, path, texture):
 
 def test_rotated_and_scaled_source_gives_the_rotated_lattice(assets):
     """Fitting a rotated, scaled copy with the lattice frame rotated the same way gives the rotated,
-    scaled lattice: exactly (to float32 ray precision) for the paper's stage; after refinement 95% of
-    the points agree within 0.1% of the diagonal and 99% within 0.2% (a few points near ridges and
-    folds switch sheets: the refinement issue's criterion of 0.1% everywhere is not met yet)."""
+    scaled lattice: exactly (to float32 ray precision) for the paper's stage, and within 0.1% of the
+    diagonal at every point after refinement (the refinement issue's criterion)."""
     from morph.lattice import rotation_from_euler_deg
     mesh = load_mesh(assets / "keenan_crane/spot/spot_triangulated.obj")
     rot = rotation_from_euler_deg([20.0, -35.0, 50.0])
@@ -141,7 +140,7 @@ def test_rotated_and_scaled_source_gives_the_rotated_lattice(assets):
         b = fit(moved, FitSettings(refine=refine, rotation=tuple(_euler_xyz(rot)))).lattice
         err = np.linalg.norm(scale * a.positions @ rot.T - b.positions, axis=1) / moved.diagonal
         if refine:
-            assert np.percentile(err, 95) <= 1e-3 and np.percentile(err, 99) <= 2e-3, np.percentile(err, [95, 99])
+            assert err.max() <= 1e-3, err.max()
         else:
             assert err.max() <= 1e-5
             assert (a.status == b.status).all()

@@ -1,0 +1,148 @@
+"""The refinement stage (issue: faithful approximations of hard shapes): the spherical map, the repairs
+that make a source one closed genus-0 body, the fallback to the envelope, and layout consistency."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from morph.closest import ClosestPointIndex, sample_surface
+from morph.errors import MorphInputError
+from morph.fit import fit
+from morph.mesh_io import Material, SourceMesh, load_mesh
+from morph.report import fit_report
+from morph.settings import FitSettings
+from morph.sphere_mesh import sphere_mesh
+from morph.spherical import conformal_flow, equalise_density, is_sphere_like, locate, mobius_centre, sphere_flips
+
+
+def _cup(n: int = 48):
+    """A closed cup (outer wall, rim, inner wall, inner floor) made by revolving a profile: genus 0 and
+    deeply concave, the paper's Fig. 8 case."""
+    import trimesh
+
+    profile = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0], [0.85, 2.0], [0.85, 0.3], [0.0, 0.3]])
+    # densify the profile so the walls have rings of vertices
+    pts = []
+    for a, b in zip(profile[:-1], profile[1:]):
+        for t in np.linspace(0, 1, 12, endpoint=False):
+            pts.append(a + t * (b - a))
+    pts.append(profile[-1])
+    m = trimesh.creation.revolve(np.array(pts), sections=n)
+    m.merge_vertices()
+    return m
+
+
+def _source(tm) -> SourceMesh:
+    v = np.asarray(tm.vertices, dtype=np.float64)
+    f = np.asarray(tm.faces, dtype=np.int64)
+    return SourceMesh(path="cup", vertices=v, faces=f, normals=np.asarray(tm.vertex_normals), uv=None,
+                      vertex_colors=None, face_colors=None, face_material=np.zeros(len(f), dtype=np.int64),
+                      materials=(Material("grey", np.full(3, 0.5)),), face_geometry=np.zeros(len(f), dtype=np.int64), geometry_names=("cup",))
+
+
+def test_spherical_map_of_a_cup_is_one_to_one_and_reaches_its_floor():
+    tm = _cup()
+    v, f = np.asarray(tm.vertices), np.asarray(tm.faces)
+    if np.einsum("ij,ij->i", np.asarray(tm.face_normals), tm.triangles_center - tm.centroid).mean() < 0:
+        f = f[:, ::-1]
+    assert is_sphere_like(f, len(v)) is None
+    s = conformal_flow(v, f)
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    s = mobius_centre(s, f, area)
+    s, _ = equalise_density(s, f, area)
+    assert not sphere_flips(s, f).any()
+    # every direction on the sphere lands in exactly one face: the map covers the whole source
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(2000, 3))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    face, bary = locate(s, f, q)
+    assert (bary >= -1e-9).all() and np.allclose(bary.sum(axis=1), 1)
+    # the fitted lattice reaches the inner floor (z = 0.3, radius < 0.85) that search lines cannot
+    import trimesh
+
+    mesh = _source(trimesh.Trimesh(v, f, process=False))
+    res = fit(mesh, FitSettings(rows=32, cols=64, up="z"))
+    p = res.lattice.positions
+    floor = (np.abs(p[:, 2] - 0.3) < 1e-6) & (np.hypot(p[:, 0], p[:, 1]) < 0.84)
+    assert floor.sum() >= 20, floor.sum()
+    paper = fit(mesh, FitSettings(rows=32, cols=64, up="z", refine=False)).lattice.positions
+    assert ((np.abs(paper[:, 2] - 0.3) < 1e-6) & (np.hypot(paper[:, 0], paper[:, 1]) < 0.84)).sum() < floor.sum()
+    assert "why_not_spherical" not in res.stats.refine
+
+
+def test_vase_inside_is_covered(assets):
+    """The inside of Quaternius' vase: 99% of the inner wall within 1% of the diagonal of the lattice."""
+    mesh = load_mesh(assets / "quaternius/Vase/Vase.obj")
+    res = fit(mesh, FitSettings())
+    assert "why_not_spherical" not in res.stats.refine
+    pts, face = sample_surface(mesh.vertices, mesh.faces, 20000, seed=5)
+    centre = mesh.vertices.mean(axis=0)
+    radial = pts - centre
+    radial[:, 1] = 0.0
+    inner = np.einsum("ij,ij->i", mesh.face_normals()[face], radial) < -0.3 * np.linalg.norm(radial, axis=1)
+    assert inner.mean() > 0.1      # the inner wall is a real part of the surface
+    d = ClosestPointIndex(res.lattice.positions, res.lattice.faces).query(pts[inner]).distance
+    assert np.percentile(d, 99) <= 0.01 * mesh.diagonal, np.percentile(d, 99) / mesh.diagonal
+    rep = fit_report(mesh, res.lattice, res.stats)
+    assert rep["distance"]["chamfer_pct"] <= 0.3 and rep["distance"]["hausdorff_pct"] <= 5.0, rep["distance"]
+
+
+def test_repairs_make_real_sources_sphere_like(assets):
+    tri = load_mesh(assets / "quaternius/Triceratops/Triceratops.obj")
+    sm, why = sphere_mesh(*tri.welded)
+    assert why is None and any("non-manifold" in n for n in sm.notes)
+    assert is_sphere_like(sm.faces, len(sm.vertices)) is None
+    assert (sm.source_face >= 0).all()          # nothing had to be invented
+    suz = load_mesh(assets / "khronos_suzanne/glTF/Suzanne.gltf")
+    sm, why = sphere_mesh(*suz.welded)
+    assert why is None
+    assert any("holes closed" in n for n in sm.notes) and any("bodies left out" in n for n in sm.notes)
+    assert 0.0 < sm.left_out_area_share < 0.1
+    assert (sm.source_face < 0).any()
+    bob = load_mesh(assets / "keenan_crane/bob/bob_tri.obj")
+    assert sphere_mesh(*bob.welded) == (None, "genus 1")
+
+
+def test_a_source_the_map_cannot_take_falls_back_to_the_envelope(assets):
+    bob = load_mesh(assets / "keenan_crane/bob/bob_tri.obj")
+    res = fit(bob, FitSettings(rows=24, cols=48))
+    assert res.stats.refine["why_not_spherical"] == "genus 1"
+    with pytest.raises(MorphInputError, match="refine_method = 'spherical' is not possible: genus 1"):
+        fit(bob, FitSettings(rows=24, cols=48, refine_method="spherical"))
+
+
+def test_two_heads_put_the_same_rows_on_corresponding_heights(assets):
+    """Criterion: the mean height of each ring (0 = chin, 1 = crown, along the lattice's pole axis) falls
+    from ring to ring on both heads (it never rises by more than 1% of the height), and differs between LeePerrySmith and Suzanne by at most 0.1 on
+    average and 0.2 at worst."""
+    heights = []
+    for rel in ("threejs_leeperrysmith/LeePerrySmith.glb", "khronos_suzanne/glTF/Suzanne.gltf"):
+        mesh = load_mesh(assets / rel)
+        lat = fit(mesh, FitSettings()).lattice
+        y = lat.positions[: lat.rows * lat.cols, 1].reshape(lat.rows, lat.cols)
+        lo, hi = mesh.vertices[:, 1].min(), mesh.vertices[:, 1].max()
+        heights.append(((y - lo) / (hi - lo)).mean(axis=1))
+    a, b = heights
+    assert (np.diff(a) < 0.01).all() and (np.diff(b) < 0.01).all()
+    assert a[0] - a[-1] > 0.9 and b[0] - b[-1] > 0.9
+    assert np.abs(a - b).mean() <= 0.1 and np.abs(a - b).max() <= 0.2, (np.abs(a - b).mean(), np.abs(a - b).max())
+
+
+@pytest.mark.parametrize("rel,problem", [("keenan_crane/bob/bob_tri.obj", "genus 1"),
+                                         ("trimesh_models/octagonal_pocket.ply", "genus 1"),
+                                         ("odedstein_meshes/cube/cube_no_bottom.obj", "boundary edges"),
+                                         ("quaternius/Bucket/Bucket.obj", "separate bodies")],
+                         ids=["bob", "pocket", "open-cube", "bucket"])
+def test_what_one_lattice_cannot_cover_is_a_warning_with_the_uncovered_share(tmp_path, assets, morph_cli, rel, problem):
+    import json
+
+    r = morph_cli("fit", assets / rel, "--rows", 32, "--cols", 64, "--report", tmp_path / "r.json", "-q")
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert all(line.startswith("morph: warning: ") for line in lines), lines
+    assert any(problem in line for line in lines), lines
+    uncovered = [line for line in lines if "of the source area is uncovered" in line]
+    assert len(uncovered) == 1
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert f"{100 * rep['distance']['uncovered_area_share']:.1f}%" in uncovered[0]
