@@ -155,6 +155,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     s = spherical.mobius_centre(s, f, spherical._face_areas(v, f))
     weight = density_weight(v, f, lattice.n_points)
     folds = int(spherical.sphere_flips(s, f).sum())
+    if folds:   # a few faces folded by the flow (slivers): unfold them locally if that is enough
+        fixed = spherical.untangle(s, f, spherical._adjacency(f, len(s)), np.zeros(len(f), dtype=bool))
+        if fixed is not None:
+            s, folds = fixed, 0
     lo, hi = np.percentile(spherical._log_density(s, f, weight / weight.sum()), [5, 95])
     if folds or hi - lo > MAX_CONFORMAL_SPREAD or not np.isfinite(s).all():
         return None, (f"the conformal map folds {folds} faces" if folds else
