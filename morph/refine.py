@@ -59,18 +59,25 @@ MAX_UNCOVERED = 0.03
 
 def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
     """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal from
-    the lattice: the fit report's ``uncovered_area_share`` on fewer samples."""
-    from .closest import sample_surface
+    the lattice: a quick estimate of the fit report's ``uncovered_area_share``. Distances go to a dense
+    set of points on the lattice's triangles (16 per triangle and the vertices), so they overestimate by
+    at most the points' spacing; it is a check, not the report."""
+    from scipy.spatial import cKDTree
+
+    from .closest import _subdivision_barycentrics, sample_surface
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces, samples, seed=3)
-    d = ClosestPointIndex(lattice.positions, lattice.faces).query(pts).distance
+    tri = lattice.positions[lattice.faces]
+    dense = np.concatenate([np.einsum("kj,fjd->fkd", _subdivision_barycentrics(4), tri).reshape(-1, 3),
+                            lattice.positions])
+    d, _ = cKDTree(dense).query(pts)
     return float((d > 0.005 * mesh.diagonal).mean())
 
 
 #: how far the rings may move from their even latitudes toward those of their stage-1 hits (tried in
 #: this order after 0), and how much more uncovered area that may cost
-LAYOUT_PULLS = (0.5, 1.0)
-LAYOUT_SLACK = 0.005
+LAYOUT_PULLS = (0.25, 0.5, 0.75, 1.0)
+LAYOUT_SLACK = 0.01
 
 
 def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols: int, pull: float) -> np.ndarray:
