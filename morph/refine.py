@@ -58,20 +58,28 @@ MAX_UNCOVERED = 0.03
 
 
 def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
-    """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal from
-    the lattice: a quick estimate of the fit report's ``uncovered_area_share``. Distances go to a dense
-    set of points on the lattice's triangles (16 per triangle and the vertices), so they overestimate by
-    at most the points' spacing; it is a check, not the report."""
+    """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
+    the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
+    samples. A sample near a dense set
+    of points on the lattice's triangles is covered for sure; only the others get an exact
+    closest-point query (a lattice with long thin triangles makes those slow, so not where more than a
+    tenth are far: then the dense estimate, which can only overstate, is returned)."""
     from scipy.spatial import cKDTree
 
     from .closest import _subdivision_barycentrics, sample_surface
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces, samples, seed=3)
+    # the diagonal of the source's box in the lattice frame: turns with the source and the frame
+    local = mesh.vertices @ lattice.ellipsoid.world_from_local
+    thr = 0.005 * float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
     tri = lattice.positions[lattice.faces]
     dense = np.concatenate([np.einsum("kj,fjd->fkd", _subdivision_barycentrics(4), tri).reshape(-1, 3),
                             lattice.positions])
     d, _ = cKDTree(dense).query(pts)
-    return float((d > 0.005 * mesh.diagonal).mean())
+    far = np.flatnonzero(d > thr)
+    if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the estimate will do
+        d[far] = ClosestPointIndex(lattice.positions, lattice.faces).query(pts[far]).distance
+    return float((d > thr).mean())
 
 
 #: how far the rings may move from their even latitudes toward those of their stage-1 hits (tried in
@@ -204,7 +212,9 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         share = uncovered_share(mesh, lattice.replace(positions=placed[0]))
         if base is None:
             base, best = share, (pull, share, placed)
-        elif share <= base + LAYOUT_SLACK:
+            # a layout pull must not push a map that covers well enough past the envelope check
+            limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
+        elif share <= limit:
             best = (pull, share, placed)
     pull, share, (positions, face, bary) = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
