@@ -85,7 +85,7 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
 #: how far the rings may move from their even latitudes toward those of their stage-1 hits (tried in
 #: this order after 0), and how much more uncovered area that may cost
 LAYOUT_PULLS = (0.25, 0.5, 0.75, 1.0)
-LAYOUT_SLACK = 0.01
+LAYOUT_SLACK = 0.005
 
 
 def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols: int, pull: float) -> np.ndarray:
