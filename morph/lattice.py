@@ -151,9 +151,11 @@ def angles(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
     return theta, phi
 
 
-def unit_points(rows: int, cols: int) -> np.ndarray:
-    """Lattice points ``(rows*cols+2, 3)`` on the unit sphere in the local frame (flat order)."""
-    theta, phi = angles(rows, cols)
+def unit_points(rows: int, cols: int, theta: np.ndarray | None = None) -> np.ndarray:
+    """Lattice points ``(rows*cols+2, 3)`` on the unit sphere in the local frame (flat order); ``theta``
+    ``(rows,)`` replaces the rings' even polar angles."""
+    even, phi = angles(rows, cols)
+    theta = even if theta is None else np.asarray(theta, dtype=np.float64)
     st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
     ring = np.stack([st * np.cos(phi), np.broadcast_to(ct, (rows, cols)), st * np.sin(phi)], axis=-1)
     poles = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])

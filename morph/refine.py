@@ -114,15 +114,6 @@ def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols
     return (1 - pull) * even + pull * med
 
 
-def lattice_directions(theta: np.ndarray, cols: int) -> np.ndarray:
-    """Unit directions ``(rows*cols+2, 3)`` of the lattice points in its local frame for ring polar
-    angles ``theta`` (the layout of :func:`morph.lattice.unit_points`)."""
-    phi = 2 * np.pi * np.arange(cols) / cols
-    st, ct = np.sin(theta)[:, None], np.cos(theta)[:, None]
-    ring = np.stack([st * np.cos(phi), np.broadcast_to(ct, (len(theta), cols)), st * np.sin(phi)], axis=-1)
-    return np.concatenate([ring.reshape(-1, 3), [[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]]])
-
-
 def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Rotation ``R`` (3, 3) minimising ``sum |R s_i - d_i|^2`` (Kabsch, no reflection)."""
     u, _, vt = np.linalg.svd(sphere_pts.T @ directions)
@@ -207,7 +198,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     base = None
     for pull in (0.0,) + LAYOUT_PULLS:
         theta = ring_latitudes(hit_local, np.flatnonzero(hit), lattice.rows, lattice.cols, pull)
-        d = lattice_directions(theta, lattice.cols) @ lattice.ellipsoid.world_from_local.T
+        d = unit_points(lattice.rows, lattice.cols, theta) @ lattice.ellipsoid.world_from_local.T
         placed = place(d @ rot)
         share = uncovered_share(mesh, lattice.replace(positions=placed[0]))
         if base is None:
