@@ -36,6 +36,7 @@ from .closest import ClosestPointIndex
 from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
 from .refine_envelope import refine_envelope
+from .report import triangle_angles
 from . import spherical
 from .sphere_mesh import SphereMesh, sphere_mesh
 
@@ -128,13 +129,8 @@ def max_curvature(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     n = len(v)
     m = np.maximum(spherical._vertex_mass(f, area, n), 1e-300)
     h = np.linalg.norm(k @ v, axis=1) / (2 * m)
-    t = v[f]
-    defect = np.full(n, 2 * np.pi)
-    for c in range(3):
-        a, b = t[:, (c + 1) % 3] - t[:, c], t[:, (c + 2) % 3] - t[:, c]
-        cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
-        np.subtract.at(defect, f[:, c], np.arccos(np.clip(cos, -1, 1)))
-    g = defect / m
+    corner = np.radians(triangle_angles(v, f))
+    g = (2 * np.pi - np.bincount(f.ravel(), weights=corner.ravel(), minlength=n)) / m
     return h + np.sqrt(np.maximum(h * h - g, 0))
 
 
