@@ -125,9 +125,9 @@ def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray
 def max_curvature(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Largest absolute principal curvature per vertex ``(n,)``, from the cotangent mean curvature
     ``H = |K x| / 2A`` and the angle-defect Gaussian curvature ``G``: ``|H| + sqrt(max(H^2 - G, 0))``."""
-    k, area = spherical._cot_stiffness(v, f, clip=spherical.COT_CLIP, lo=0.0)
+    k, area = spherical.cot_stiffness(v, f, clip=spherical.COT_CLIP, lo=0.0)
     n = len(v)
-    m = np.maximum(spherical._vertex_mass(f, area, n), 1e-300)
+    m = np.maximum(spherical.vertex_mass(f, area, n), 1e-300)
     h = np.linalg.norm(k @ v, axis=1) / (2 * m)
     corner = np.radians(triangle_angles(v, f))
     g = (2 * np.pi - np.bincount(f.ravel(), weights=corner.ravel(), minlength=n)) / m
@@ -141,7 +141,7 @@ def density_weight(v: np.ndarray, f: np.ndarray, n_points: int, normal_turn: flo
     would let the normal turn by more than ``normal_turn`` radians from one point to the next, points are
     packed closer (a big triangle across a horn or a crease otherwise lies on its side). Dimensionless:
     invariant under scaling."""
-    area = spherical._face_areas(v, f)
+    area = spherical.face_areas(v, f)
     kappa = max_curvature(v, f)[f].mean(axis=1)
     h = np.sqrt(area.sum() / n_points)
     return area * np.clip((kappa * h / normal_turn) ** 2, 1.0, MAX_DENSITY_GAIN)
@@ -154,14 +154,14 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     t0 = time.perf_counter()
     v, f, source_face = sm.vertices, sm.faces, sm.source_face
     s = spherical.conformal_flow(v, f)
-    s = spherical.mobius_centre(s, f, spherical._face_areas(v, f))
+    s = spherical.mobius_centre(s, f, spherical.face_areas(v, f))
     weight = density_weight(v, f, lattice.n_points)
     folds = int(spherical.sphere_flips(s, f).sum())
     if folds:   # a few faces folded by the flow (slivers): unfold them locally if that is enough
-        fixed = spherical.untangle(s, f, spherical._adjacency(f, len(s)), np.zeros(len(f), dtype=bool))
+        fixed = spherical.untangle(s, f, spherical.adjacency(f, len(s)), np.zeros(len(f), dtype=bool))
         if fixed is not None:
             s, folds = fixed, 0
-    lo, hi = np.percentile(spherical._log_density(s, f, weight / weight.sum()), [5, 95])
+    lo, hi = np.percentile(spherical.log_density(spherical.face_areas(s, f), f, weight / weight.sum(), len(s)), [5, 95])
     if folds or hi - lo > MAX_CONFORMAL_SPREAD or not np.isfinite(s).all():
         return None, (f"the conformal map folds {folds} faces" if folds else
                       f"the conformal map squeezes limbs by e^{hi - lo:.0f}, more than density equalisation can open")
@@ -171,7 +171,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     own = np.full(len(mesh.faces), -1, dtype=np.int64)
     own[source_face[source_face >= 0]] = np.flatnonzero(source_face >= 0)
     hit = (lattice.face >= 0) & (own[np.maximum(lattice.face, 0)] >= 0)
-    hit_sphere = spherical._normalise(np.einsum("kj,kjd->kd", lattice.bary[hit], s[f[own[lattice.face[hit]]]]))
+    hit_sphere = spherical.normalise(np.einsum("kj,kjd->kd", lattice.bary[hit], s[f[own[lattice.face[hit]]]]))
     directions = unit_points(lattice.rows, lattice.cols) @ lattice.ellipsoid.world_from_local.T
     rot = frame_rotation(hit_sphere, directions[hit])
     closest = closest or ClosestPointIndex(mesh.vertices, mesh.faces)

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .spherical import is_sphere_like
+from .mesh_io import connected_components
+from .spherical import face_areas, is_sphere_like
 
 #: the kept body must hold at least this share of the source's area
 MIN_MAIN_SHARE = 0.9
@@ -59,8 +60,8 @@ def _corner_vertices(m: int, glue: np.ndarray) -> np.ndarray:
 
 
 def _edge_faces(f: np.ndarray):
-    """Directed edges ``(3m, 2)``, their face ``(3m,)`` and, per undirected edge key, the incident
-    directed edges."""
+    """Directed edges ``(3m, 2)`` (side ``k`` of face ``i`` at ``k * m + i``), their face ``(3m,)`` and the
+    key of their undirected edge ``(3m,)``."""
     d = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     face = np.tile(np.arange(len(f)), 3)
     n = int(f.max()) + 1
@@ -110,8 +111,7 @@ def sphere_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[SphereMesh | N
     notes = []
     f_all = np.asarray(faces)
     keep = (f_all[:, 0] != f_all[:, 1]) & (f_all[:, 1] != f_all[:, 2]) & (f_all[:, 0] != f_all[:, 2])
-    t = vertices[f_all]
-    area_all = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    area_all = face_areas(vertices, f_all)
     if (~keep).any():
         notes.append(f"{int((~keep).sum())} collapsed faces dropped")
     src = np.flatnonzero(keep)
@@ -120,7 +120,7 @@ def sphere_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[SphereMesh | N
         return None, "no faces"
     d, face, key = _edge_faces(f)
     order = np.argsort(key, kind="stable")
-    ks, starts, counts = np.unique(key[order], return_index=True, return_counts=True)
+    _, starts, counts = np.unique(key[order], return_index=True, return_counts=True)
     glue = []
     odd = []
     for s0, c in zip(starts, counts):
@@ -143,9 +143,7 @@ def sphere_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[SphereMesh | N
     old_of_new[nf.ravel()] = f.ravel()
     nv = vertices[old_of_new]
     # bodies: keep the largest
-    e = np.concatenate([nf[:, [0, 1]], nf[:, [1, 2]]])
-    vcomp = _components(len(nv), e)
-    fcomp = vcomp[nf[:, 0]]
+    fcomp = connected_components(nf, len(nv))
     area = area_all[src]
     body_area = np.bincount(fcomp, weights=area)
     main = int(np.argmax(body_area))

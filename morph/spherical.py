@@ -14,10 +14,11 @@ Three steps, each a standard method, in NumPy/SciPy:
 3. **Density equalisation** (the diffusion cartogram of Gastner and Newman 2004, on the sphere as in
    Lyu, Choi et al. 2024): a conformal map shrinks limbs and cavities (the inside of a vase, the legs of
    a model) to tiny patches, which a lattice with even spacing on the sphere would miss. We move the
-   sphere's vertices down the gradient of the diffused density ``rho = weight / sphere area`` until
-   every face's share of the sphere equals its share of the (curvature-weighted) surface, with steps
-   small enough never to fold a triangle. The weight favours curved regions: more lattice points go
-   where the detail is.
+   sphere's vertices along the gradient of the solution of a Poisson problem for the log density
+   ``log(weight / sphere area)`` (a Newton step of the equalising map, :func:`equalise_density`), so
+   that each region's share of the sphere approaches its share of the (curvature-weighted) surface,
+   with steps bounded so that no triangle inverts. The weight favours curved regions: more lattice
+   points go where the detail is.
 
 :func:`locate` finds, for points on the unit sphere, the source triangle and barycentric weights
 (gnomonic projection onto the spherical triangles).
@@ -60,11 +61,10 @@ def is_sphere_like(faces: np.ndarray, n_vertices: int) -> str | None:
     euler = len(used) - len(key) // 2 + len(f)
     if euler != 2:
         return f"genus {(2 - euler) // 2}"
-    # a vertex whose faces form several fans (two cones touching at a point) is not manifold either
     return None
 
 
-def _cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3, lo: float | None = None):
+def cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3, lo: float | None = None):
     """Cotangent stiffness matrix ``K`` (positive semi-definite, rows sum to 0) and face areas."""
     from scipy.sparse import coo_matrix
 
@@ -95,16 +95,16 @@ def _solver(matrix):
     return splu(matrix.tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True}).solve
 
 
-def _vertex_mass(f: np.ndarray, area: np.ndarray, n: int) -> np.ndarray:
+def vertex_mass(f: np.ndarray, area: np.ndarray, n: int) -> np.ndarray:
     return np.bincount(f.ravel(), weights=np.repeat(area / 3.0, 3), minlength=n)
 
 
-def _face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+def face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     t = v[f]
     return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
 
 
-def _normalise(x: np.ndarray) -> np.ndarray:
+def normalise(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
 
 
@@ -115,24 +115,24 @@ def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 
 def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.2) -> np.ndarray:
-    """Conformalized mean-curvature flow (module doc, step 1), then the central projection onto the unit
-    sphere. ``dt`` is relative to a unit-area surface. Stops early once the projection has no fold."""
+    """Conformalized mean-curvature flow (module doc, step 1), ``steps`` implicit steps, then the central
+    projection onto the unit sphere. ``dt`` is relative to a unit-area surface."""
     from scipy.sparse import diags
 
     n = len(v)
-    area = _face_areas(v, f)
-    x = (v - (_vertex_mass(f, area, n)[:, None] * v).sum(0) / area.sum()) / np.sqrt(area.sum())
+    area = face_areas(v, f)
+    x = (v - (vertex_mass(f, area, n)[:, None] * v).sum(0) / area.sum()) / np.sqrt(area.sum())
     # non-negative, bounded weights: slivers of low-poly models would make the flow unstable
-    k0, _ = _cot_stiffness(x, f, clip=COT_CLIP, lo=0.0)
-    s = _normalise(x)
+    k0, _ = cot_stiffness(x, f, clip=COT_CLIP, lo=0.0)
+    s = normalise(x)
     for _ in range(steps):
-        area = _face_areas(x, f)
-        m = _vertex_mass(f, area, n)
+        area = face_areas(x, f)
+        m = vertex_mass(f, area, n)
         x = _solver(diags(m) + dt * k0)(m[:, None] * x)
-        area = _face_areas(x, f)
-        m = _vertex_mass(f, area, n)
+        area = face_areas(x, f)
+        m = vertex_mass(f, area, n)
         x = (x - (m[:, None] * x).sum(0) / m.sum()) / np.sqrt(area.sum())
-        s = _normalise(x)
+        s = normalise(x)
     return s
 
 
@@ -140,14 +140,14 @@ def _mobius(s: np.ndarray, a: np.ndarray) -> np.ndarray:
     """The Mobius transformation of the unit sphere that sends the ball point ``a`` to the centre."""
     d = s - a
     num = (1 - a @ a) * d - np.einsum("ij,ij->i", d, d)[:, None] * a
-    return _normalise(num)
+    return normalise(num)
 
 
 def mobius_centre(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: int = 30) -> np.ndarray:
     """Module doc, step 2: the Mobius image of ``s`` whose ``weight``-weighted face centroid is 0."""
     w = weight / weight.sum()
     for _ in range(iterations):
-        c = (w[:, None] * _normalise(s[f].mean(axis=1))).sum(0)
+        c = (w[:, None] * normalise(s[f].mean(axis=1))).sum(0)
         if np.linalg.norm(c) < 1e-6:
             break
         s = _mobius(s, 0.5 * c)
@@ -167,7 +167,7 @@ def _face_gradient(s: np.ndarray, f: np.ndarray, values: np.ndarray):
     return g / a2[:, None]
 
 
-def _adjacency(f: np.ndarray, n: int):
+def adjacency(f: np.ndarray, n: int):
     """Row-normalised vertex adjacency (the uniform neighbour mean) as a sparse matrix."""
     from scipy.sparse import coo_matrix, diags
 
@@ -190,7 +190,7 @@ def untangle(s: np.ndarray, f: np.ndarray, adj, allowed: np.ndarray, passes: int
         if p >= passes // 2:     # stubborn: relax a wider patch
             mask = (adj @ mask.astype(np.float64)) > 0
         idx = np.flatnonzero(mask)
-        s[idx] = _normalise(adj[idx] @ s)
+        s[idx] = normalise(adj[idx] @ s)
     return None
 
 
@@ -219,10 +219,9 @@ def _inversion_step(s, f, vel, n) -> np.ndarray:
     return out
 
 
-def _log_density(s, f, w) -> np.ndarray:
-    """Per vertex ``log`` of (one-ring share of the weight) / (one-ring share of the sphere)."""
-    a = _face_areas(s, f)
-    n = len(s)
+def log_density(a: np.ndarray, f: np.ndarray, w: np.ndarray, n: int) -> np.ndarray:
+    """Per vertex ``(n,)``, ``log`` of (one-ring share of the weight ``w``) / (one-ring share of the
+    sphere, whose face areas are ``a``)."""
     num = np.bincount(f.ravel(), weights=np.repeat(w, 3), minlength=n)
     den = np.bincount(f.ravel(), weights=np.repeat(a / a.sum(), 3), minlength=n)
     return np.log(np.maximum(num, 1e-300) / np.maximum(den, 1e-300))
@@ -248,22 +247,22 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
 
     n = len(s)
     w1 = np.log(np.maximum(weight / weight.sum(), 1e-300))
-    a0 = _face_areas(s, f)
+    a0 = face_areas(s, f)
     w0 = np.log(np.maximum(a0 / a0.sum(), 1e-300))
-    adj = _adjacency(f, n)
+    adj = adjacency(f, n)
     it, spread, history = 0, np.inf, []
     for it in range(1, iterations + 1):
         t = min(1.0, it / stages)
         w = np.exp(t * w1 + (1 - t) * w0)
-        phi = _log_density(s, f, w / w.sum())
-        a = _face_areas(s, f)
-        m = _vertex_mass(f, a, n)
+        a = face_areas(s, f)
+        phi = log_density(a, f, w / w.sum(), n)
+        m = vertex_mass(f, a, n)
         lo, hi = np.percentile(phi, [5, 95])
         spread = float(hi - lo)
         history.append(spread)
         if it >= stages and (spread < tol or (it >= stages + 4 and history[-5] - spread < STALL * history[-5])):
             break
-        k, _ = _cot_stiffness(s, f)
+        k, _ = cot_stiffness(s, f)
         excess = phi - (m * phi).sum() / m.sum()
         psi = _solver(k + 1e-8 * diags(m))(-m * excess)
         g = _face_gradient(s, f, psi)
@@ -274,7 +273,7 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
         folded_before = sphere_flips(s, f)
         step = min(1.0, 0.5 * float(np.percentile(_inversion_step(s, f, vel, n), 0.5)))
         for _ in range(10):
-            s_new = untangle(_normalise(s + step * vel), f, adj, folded_before)
+            s_new = untangle(normalise(s + step * vel), f, adj, folded_before)
             if s_new is not None:
                 break
             step *= 0.5
@@ -290,7 +289,7 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8):
     where none contains the query)."""
     from scipy.spatial import cKDTree
 
-    centres = _normalise(s[f].mean(axis=1))
+    centres = normalise(s[f].mean(axis=1))
     tree = cKDTree(centres)
     q = len(queries)
     face = np.full(q, -1, dtype=np.int64)
