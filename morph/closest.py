@@ -109,7 +109,9 @@ class ClosestPointIndex:
         self.radius = float((radius / level).max())
         self.tree = cKDTree(np.concatenate(sites))
 
-    def query(self, queries: np.ndarray, k: int = 16) -> Closest:
+    def query(self, queries: np.ndarray, k: int = 16, exact: bool = True) -> Closest:
+        """Closest points of ``queries (q, 3)``. ``exact=False``: the best of the ``k`` triangles of the
+        nearest sites only, without the proof (queries far from the surface stay cheap)."""
         queries = np.asarray(queries, dtype=np.float64)
         nq = len(queries)
         dist = np.full(nq, np.inf)
@@ -136,7 +138,7 @@ class ClosestPointIndex:
             face[ii] = cand[rows, j][better]
             point[ii] = pt[sel][better]
             bary[ii] = b[sel][better]
-            if kk >= n_sites:
+            if kk >= n_sites or not exact:
                 break
             # proven when the k-th site is farther than best distance + site radius
             todo = todo[cd[:, -1] < dist[todo] + self.radius]

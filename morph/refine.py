@@ -16,8 +16,9 @@ lattice through a **map from the sphere onto the source** whenever the source al
   give its position (exactly on the source) and its attributes by the fit's rules. Because the
   lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice points keep their
   order on the surface; the inside of a vase, the hollow under a cap and a waist are reached because
-  they are part of the map. Everything is invariant under rotating, translating and scaling the source
-  together with the lattice frame.
+  they are part of the map. Lattice triangles still left facing away from the surface (across a horn
+  tip or a crease) have their corners moved on the sphere (:mod:`morph.flip_repair`). Everything is
+  invariant under rotating, translating and scaling the source together with the lattice frame.
 * **anything else** (several bodies, holes, handles, non-manifold edges): the envelope refinement of
   :mod:`morph.refine_envelope` (two-sided non-rigid ICP on the stage-1 lattice), and the fit report's
   uncovered share says what it leaves.
@@ -35,6 +36,7 @@ from .attributes import attributes_at
 from .closest import ClosestPointIndex
 from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
+from .flip_repair import repair_flips
 from .refine_envelope import refine_envelope
 from .report import triangle_angles
 from . import spherical
@@ -195,16 +197,19 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     for pull in (0.0,) + LAYOUT_PULLS:
         theta = ring_latitudes(hit_local, np.flatnonzero(hit), lattice.rows, lattice.cols, pull)
         d = unit_points(lattice.rows, lattice.cols, theta) @ lattice.ellipsoid.world_from_local.T
-        placed = place(d @ rot)
+        q = d @ rot
+        placed = place(q)
         share = uncovered_share(mesh, lattice.replace(positions=placed[0]))
         if base is None:
-            base, best = share, (pull, share, placed)
+            base, best = share, (pull, share, q, placed)
             # a layout pull must not push a map that covers well enough past the envelope check
             limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
         elif share <= limit:
-            best = (pull, share, placed)
-    pull, share, (positions, face, bary) = best
+            best = (pull, share, q, placed)
+    pull, share, q, _ = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
+    # triangles left facing away from the surface across horn tips and creases: move their corners
+    q, (positions, face, bary), mend = repair_flips(q.copy(), lattice.faces, place, closest, mesh, ~keep)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
@@ -216,7 +221,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     return out, {"method": "spherical map (conformalized mean-curvature flow, Mobius centring, "
                            "density equalisation), turned to the stage-1 hits",
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
-                 "layout_pull": pull, "uncovered_check": share,
+                 "layout_pull": pull, "uncovered_check": share, "flip_repair": mend,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
                  "repairs": list(sm.notes), "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}

@@ -146,3 +146,20 @@ def test_what_one_lattice_cannot_cover_is_a_warning_with_the_uncovered_share(tmp
     assert len(uncovered) == 1
     rep = json.loads((tmp_path / "r.json").read_text())
     assert f"{100 * rep['distance']['uncovered_area_share']:.1f}%" in uncovered[0]
+
+
+def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
+    """spot's horns and ears leave lattice triangles facing away from the surface after the map (28 at
+    64x128); the repair moves their corners on the sphere and leaves at most a tenth of them, and every
+    point stays on the source."""
+    mesh = load_mesh(assets / "keenan_crane/spot/spot_triangulated.obj")
+    res = fit(mesh, FitSettings(refine=True))
+    mend = res.stats.refine["flip_repair"]
+    assert mend["flipped_before"] >= 10 and mend["moved"] > 0
+    rep = fit_report(mesh, res.lattice, res.stats)
+    assert 10 * rep["quality"]["flipped"] <= mend["flipped_before"], (rep["quality"]["flipped"], mend)
+    assert mend["flipped_after"] <= rep["quality"]["flipped"] + 1
+    d = ClosestPointIndex(mesh.vertices, mesh.faces).query(res.lattice.positions).distance
+    assert d.max() < 1e-9 * mesh.diagonal
+    # the repair is not paid for in distance: the issue's star-tier Chamfer and Hausdorff still hold
+    assert rep["distance"]["chamfer_pct"] <= 0.1 and rep["distance"]["hausdorff_pct"] <= 2.0

@@ -1,0 +1,198 @@
+"""Mending the few lattice triangles a spherical-map fit leaves lying on their back.
+
+The lattice's grid cannot fold on the sphere and the map is one-to-one, so a fitted lattice has no fold
+in the map's sense; but a big lattice triangle whose corners land on different sides of a horn tip, an
+ear rim or a crease can still face away from the surface it stands for (its normal against the
+source's at the closest point of its centre: the fit report's "flipped" count). The equalisation
+packs points closer there (curvature weight), yet not always enough.
+
+:func:`repair_flips` moves only the corners of such triangles, and only on the sphere: a few candidate
+directions around each corner (rings of a fifth and two fifths of the local grid spacing, and the mean
+of its grid neighbours) are placed on the source through the map, and a corner takes the candidate
+that leaves the fewest of its own triangles flipped, then the fewest with a minimum angle below 2
+degrees, then the smallest move. A candidate's triangle counts as flipped if its normal is against
+the source's face normal at the closest point of its centre, against the other face where that point
+lies on an edge, or against the source's smooth normal there: a strict test, with no jump where two
+faces are equally close, so that a rotated copy of the source takes the same moves. Moves that would
+fold the grid on the sphere are not candidates, a corner moves only if that lowers its count of flipped or thin triangles, and in
+one pass no two neighbours move, so every pass is a valid lattice. Every point stays exactly on the
+source (it is placed through the map), so attributes follow by the fit's rules.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+#: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
+RINGS = (0.2, 0.4)
+#: candidate directions per ring
+DIRECTIONS = 8
+#: a lattice triangle's minimum angle below this counts against a candidate (the report's 2-degree rule)
+MIN_ANGLE_DEG = 2.0
+#: faces whose normal has a cosine below this with a corner's source face get the exact flip test
+SUSPECT_COS = 0.9
+#: corners scored at once (bounds the memory of the closest-point queries)
+CHUNK = 256
+
+
+def _normals(t: np.ndarray) -> np.ndarray:
+    """Unit normals of triangles ``t (..., 3, 3)``."""
+    n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+
+
+def _min_angle_deg(t: np.ndarray) -> np.ndarray:
+    """Smallest corner angle (degrees) of triangles ``t (..., 3, 3)``."""
+    out = None
+    for k in range(3):
+        a = t[..., (k + 1) % 3, :] - t[..., k, :]
+        b = t[..., (k + 2) % 3, :] - t[..., k, :]
+        c = np.einsum("...d,...d->...", a, b) / np.maximum(
+            np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-300)
+        ang = np.degrees(np.arccos(np.clip(c, -1, 1)))
+        out = ang if out is None else np.minimum(out, ang)
+    return out
+
+
+def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, which: np.ndarray, closest,
+             source_normals: np.ndarray) -> np.ndarray:
+    """The report's test on the faces ``which``: a normal against the source's at the closest point of
+    the face's centre. Only faces whose normal is not clearly with the source faces their corners lie
+    on (cosine below ``SUSPECT_COS`` for one of them) get the closest-point query."""
+    nrm = _normals(points[faces[which]])
+    agree = np.einsum("kd,kjd->kj", nrm, source_normals[source_face[faces[which]]]).min(axis=1)
+    out = np.zeros(len(which), dtype=bool)
+    suspect = np.flatnonzero(agree < SUSPECT_COS)
+    if len(suspect):
+        c = closest.query(points[faces[which[suspect]]].mean(axis=1))
+        out[suspect] = np.einsum("ij,ij->i", nrm[suspect], source_normals[c.face]) < 0
+    return out
+
+
+def _score(verts, q, pos, faces, incidence, adj, place, closest, normals):
+    """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
+    (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""
+    source_normals, smooth_normals, smooth_faces, across = normals
+    # candidates: no move, the grid neighbours' mean, and rings in the tangent plane
+    nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
+    spacing = np.array([np.linalg.norm(q[adj[v].indices] - q[v], axis=1).mean() for v in verts])
+    # the tangent frame from the grid (toward the first neighbour): turns with the source
+    first = q[adj.indices[adj.indptr[verts]]] - q[verts]
+    t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
+    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
+    t2 = np.cross(q[verts], t1)
+    cands = [q[verts], nb_mean]
+    for r in RINGS:
+        for k in range(DIRECTIONS):
+            a = 2 * np.pi * k / DIRECTIONS
+            cands.append(q[verts] + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
+    cands = np.stack(cands, axis=1)                                   # (v, c, 3)
+    cands /= np.linalg.norm(cands, axis=2, keepdims=True)
+    nv, nc = cands.shape[:2]
+    cpos, cface, cbary = place(cands.reshape(-1, 3))
+    cpos = cpos.reshape(nv, nc, 3)
+    # every (corner, incident triangle) pair, with the corner moved to each candidate
+    sub = incidence[verts]
+    slot = np.repeat(np.arange(nv), np.diff(sub.indptr))              # (pairs,)
+    tri = faces[sub.indices]                                          # (pairs, 3)
+    corner = tri == verts[slot][:, None]
+    t3 = np.broadcast_to(pos[tri], (nc,) + tri.shape + (3,)).copy()   # (c, pairs, 3, 3)
+    ts = np.broadcast_to(q[tri], (nc,) + tri.shape + (3,)).copy()
+    rows, cols = np.nonzero(corner)
+    t3[:, rows, cols] = np.swapaxes(cpos[slot[rows]], 0, 1)
+    ts[:, rows, cols] = np.swapaxes(cands[slot[rows]], 0, 1)
+    fold = np.einsum("cpd,cpd->cp", np.cross(ts[:, :, 1] - ts[:, :, 0], ts[:, :, 2] - ts[:, :, 0]),
+                     ts.sum(axis=2)) <= 0
+    # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
+    cc = closest.query(t3.mean(axis=2).reshape(-1, 3), exact=False)
+    # the strict test of the module doc
+    smooth = np.einsum("kj,kjd->kd", cc.bary, smooth_normals[smooth_faces[cc.face]])
+    nrm = _normals(t3).reshape(-1, 3)
+    low = np.argmin(cc.bary, axis=1)
+    other = across[cc.face, (low + 1) % 3]             # the face across the edge opposite that corner
+    on_edge = (cc.bary[np.arange(len(low)), low] <= 1e-6) & (other >= 0)
+    flip = ((np.einsum("ij,ij->i", nrm, smooth) < 0)
+            | (np.einsum("ij,ij->i", nrm, source_normals[cc.face]) < 0)
+            | (on_edge & (np.einsum("ij,ij->i", nrm, source_normals[np.maximum(other, 0)]) < 0))).reshape(nc, -1)
+    thin = _min_angle_deg(t3) < MIN_ANGLE_DEG
+    per = lambda x: np.stack([np.bincount(slot, weights=x[c].astype(np.float64), minlength=nv)
+                              for c in range(nc)], axis=1)          # (v, c)
+    move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]
+    # rounded, so that a rotated copy of the source takes the same choices
+    score = np.where(per(fold) > 0, np.inf, 1e4 * per(flip) + 1e2 * per(thin) + np.round(move, 6))
+    return cands, (cpos, cface, cbary), score
+
+
+def repair_flips(q: np.ndarray, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
+                 passes: int = 8) -> tuple[np.ndarray, tuple, dict]:
+    """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere; ``place(q) -> (positions,
+    face, bary)`` puts directions on the source ``mesh`` (``closest`` is its closest-point index);
+    ``movable``: points that may move (not pins). Returns the new directions, ``place`` of them, and
+    ``{"flipped_before", "flipped_after", "moved", "passes"}`` (flipped by the report's test)."""
+    from scipy.sparse import coo_matrix
+
+    from .lattice import vertex_normals
+
+    source_normals = mesh.face_normals()
+    wv, smooth_faces = mesh.welded
+    smooth_normals = vertex_normals(wv, smooth_faces)
+    # the face across each side (side k joins corners k and k+1; -1 where not exactly one)
+    _, side_edge = mesh.edge_table
+    flat = side_edge.ravel()
+    order = np.argsort(flat, kind="stable")
+    across = np.full(flat.size, -1, dtype=np.int64)
+    pair = flat[order[:-1]] == flat[order[1:]]
+    single = pair & np.r_[True, ~pair[:-1]] & np.r_[~pair[1:], True]
+    first_side, second_side = order[:-1][single], order[1:][single]
+    across[first_side], across[second_side] = second_side // 3, first_side // 3
+    across = across.reshape(-1, 3)
+    normals = (source_normals, smooth_normals, smooth_faces, across)
+    n = len(q)
+    pos, sface, sbary = (x.copy() for x in place(q))
+    flipped = _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals)
+    before = int(flipped.sum())
+    incidence = coo_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
+                           shape=(n, len(faces))).tocsr()
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    adj = ((adj + adj.T) > 0).tocsr()
+    moved = np.zeros(n, dtype=bool)
+    p = 0
+    for p in range(1, passes + 1):
+        if not flipped.any():
+            break
+        verts = np.unique(faces[flipped].ravel())
+        verts = verts[movable[verts]]
+        if not len(verts):
+            break
+        # scored in chunks: the closest-point queries of all candidates at once can be large
+        parts = [_score(verts[c:c + CHUNK], q, pos, faces, incidence, adj, place, closest, normals)
+                 for c in range(0, len(verts), CHUNK)]
+        cands = np.concatenate([x[0] for x in parts])
+        cpos = np.concatenate([x[1][0] for x in parts])
+        cface = np.concatenate([x[1][1] for x in parts])
+        cbary = np.concatenate([x[1][2] for x in parts])
+        score = np.concatenate([x[2] for x in parts])
+        nv, nc = score.shape
+        best = np.argmin(score, axis=1)
+        gain = score[np.arange(nv), 0] - score[np.arange(nv), best]
+        taken = np.zeros(n, dtype=bool)
+        blocked = np.zeros(n, dtype=bool)
+        for i in np.argsort(-np.round(gain, 6), kind="stable"):
+            v = verts[i]
+            if best[i] == 0 or gain[i] < 1e2 or blocked[v]:
+                continue     # only moves that unflip a triangle or mend a thin one
+            taken[v] = True
+            blocked[v] = True
+            blocked[adj[v].indices] = True
+            q[v] = cands[i, best[i]]
+            pick = i * nc + best[i]
+            pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
+        if not taken.any():
+            break
+        moved |= taken
+        near = np.unique(incidence[np.flatnonzero(taken)].indices)
+        flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+    return q, (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
+                       "moved": int(moved.sum()), "passes": p}
