@@ -105,7 +105,7 @@ def _score(verts, q, pos, faces, incidence, adj, place, closest, normals):
     fold = np.einsum("cpd,cpd->cp", np.cross(ts[:, :, 1] - ts[:, :, 0], ts[:, :, 2] - ts[:, :, 0]),
                      ts.sum(axis=2)) <= 0
     # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
-    cc = closest.query(t3.mean(axis=2).reshape(-1, 3), exact=False)
+    cc = closest.query(t3.mean(axis=2).reshape(-1, 3), k=6, exact=False)
     # the strict test of the module doc
     smooth = np.einsum("kj,kjd->kd", cc.bary, smooth_normals[smooth_faces[cc.face]])
     nrm = _normals(t3).reshape(-1, 3)

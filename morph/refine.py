@@ -9,7 +9,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
 * **one closed, manifold, genus-0 body** (after welding coincident vertices): the source is mapped
   bijectively onto the unit sphere (:mod:`morph.spherical`: conformalized mean-curvature flow, Mobius
   centring, then a density-equalising flow so that every region of the surface, cavities and limbs
-  included, gets its share of the sphere). The map is turned to the lattice frame by the rotation that
+  included, gets its share of the sphere; where the conformal map squeezes limbs past what the flow
+  can open, the progressive embedding of :mod:`morph.sphere_embed` starts it instead). The map is turned to the lattice frame by the rotation that
   best matches the stage-1 ray hits (Kabsch), so the paper's layout is kept: ring ``r`` near the
   heights the paper's slices give it, column 0 toward the frame's ``x``. Each lattice point's
   direction on the unit sphere is then looked up in the map: its source triangle and barycentrics
@@ -38,6 +39,7 @@ from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
 from .flip_repair import repair_flips
 from .refine_envelope import refine_envelope
+from .sphere_embed import progressive_embedding
 from .report import triangle_angles
 from . import spherical
 from .sphere_mesh import SphereMesh, sphere_mesh
@@ -52,7 +54,7 @@ MAX_DENSITY_GAIN = 16.0
 
 
 #: a conformal map whose 5-95% spread of log density (against the wanted density) exceeds this is not
-#: equalised (tiny triangles of squeezed limbs); the envelope refinement is used instead
+#: equalised (tiny triangles of squeezed limbs); the progressive embedding is used instead
 MAX_CONFORMAL_SPREAD = 18.0
 
 #: a spherical map that leaves more of the source than this farther than 0.5% of the diagonal from the
@@ -152,22 +154,34 @@ def density_weight(v: np.ndarray, f: np.ndarray, n_points: int, normal_turn: flo
 def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                      closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:
     """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
-    or ``(None, why not)`` where the conformal map is unusable."""
+    or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
+    the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
+    than ``MAX_CONFORMAL_SPREAD``."""
     t0 = time.perf_counter()
     v, f, source_face = sm.vertices, sm.faces, sm.source_face
+    weight = density_weight(v, f, lattice.n_points)
     s = spherical.conformal_flow(v, f)
     s = spherical.mobius_centre(s, f, spherical.face_areas(v, f))
-    weight = density_weight(v, f, lattice.n_points)
     folds = int(spherical.sphere_flips(s, f).sum())
     if folds:   # a few faces folded by the flow (slivers): unfold them locally if that is enough
         fixed = spherical.untangle(s, f, spherical.adjacency(f, len(s)), np.zeros(len(f), dtype=bool))
         if fixed is not None:
             s, folds = fixed, 0
     lo, hi = np.percentile(spherical.log_density(spherical.face_areas(s, f), f, weight / weight.sum(), len(s)), [5, 95])
+    why = None
     if folds or hi - lo > MAX_CONFORMAL_SPREAD or not np.isfinite(s).all():
-        return None, (f"the conformal map folds {folds} faces" if folds else
-                      f"the conformal map squeezes limbs by e^{hi - lo:.0f}, more than density equalisation can open")
-    s, eq = spherical.equalise_density(s, f, weight)
+        why = (f"the conformal map folds {folds} faces" if folds else
+               f"the conformal map squeezes limbs by e^{hi - lo:.0f}")
+    if why is None:
+        start = "conformalized mean-curvature flow, Mobius centring"
+        s, eq = spherical.equalise_density(s, f, weight)
+    else:
+        # limbs the conformal map squeezes past what equalisation opens: the progressive embedding
+        s = progressive_embedding(v, f)
+        if s is None:
+            return None, f"{why}, and the progressive embedding failed"
+        start = f"progressive embedding, as {why}"
+        s, eq = spherical.equalise_density(s, f, weight, hold=True)
     t_map = time.perf_counter()
     # the stage-1 hits on faces the map keeps fix its rotation
     own = np.full(len(mesh.faces), -1, dtype=np.int64)
@@ -218,8 +232,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     out = lattice.replace(positions=positions, normals=at.normals, colors=at.colors, uv=at.uv, status=status,
                           color_case=at.case, face=face, bary=bary, material=at.material)
     misfit = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", hit_sphere @ rot.T, directions[hit]), -1, 1)))
-    return out, {"method": "spherical map (conformalized mean-curvature flow, Mobius centring, "
-                           "density equalisation), turned to the stage-1 hits",
+    return out, {"method": f"spherical map ({start}, density equalisation), turned to the stage-1 hits",
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
                  "layout_pull": pull, "uncovered_check": share, "flip_repair": mend,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
@@ -230,9 +243,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
 def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:
     """Refine ``lattice`` onto ``mesh`` (module doc); returns ``(new lattice, stats dict)``.
 
-    ``refine_method = "auto"``: the spherical map where the source can be made one closed genus-0 body
-    and its conformal map is usable; where that map still leaves more than ``MAX_UNCOVERED`` of the area
-    uncovered, the envelope refinement is run too and the one covering more is kept.
+    ``refine_method = "auto"``: the spherical map where the source can be made one closed genus-0 body,
+    started from the conformal map, or from the progressive embedding where the conformal map is
+    unusable; where the spherical map leaves more than ``MAX_UNCOVERED`` of the area uncovered, the
+    envelope refinement is run too and the one covering more is kept.
     """
     method = settings.refine_method
     out, stats = None, "refine_method = 'envelope'"

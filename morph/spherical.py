@@ -230,9 +230,12 @@ def log_density(a: np.ndarray, f: np.ndarray, w: np.ndarray, n: int) -> np.ndarr
 #: the equalisation stops once four iterations improved the density spread by less than this share
 STALL = 0.03
 
+#: with ``hold=True`` the step may fold the faces of this percentile of the vertices (which are held)
+HOLD_PERCENTILE = 20.0
+
 
 def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: int = 30,
-                     stages: int = 5, tol: float = 0.25) -> tuple[np.ndarray, dict]:
+                     stages: int = 5, tol: float = 0.25, hold: bool = False) -> tuple[np.ndarray, dict]:
     """Module doc, step 3. Each iteration solves the Poisson problem ``Laplace psi = phi - mean(phi)``
     for the log density ``phi`` (a vertex's share of ``weight`` over its share of the sphere) on the
     current map and moves the vertices along ``grad psi``: to first order that changes the log area of
@@ -241,6 +244,9 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     map's own to ``weight`` over the first ``stages`` iterations (continuation). The step is one for
     all vertices: half the largest before all but the worst 0.5% of faces would invert (a face's signed
     area is quadratic in the step); faces it still folds are untangled locally, else the step is halved.
+    ``hold=True`` (the progressive embedding, :mod:`morph.sphere_embed`): the step leaves out the worst
+    ``HOLD_PERCENTILE`` % instead, and the vertices of faces it would fold are held where they were (and
+    so on until nothing folds), so a few tiny faces cannot stop the rest.
     Stops when the 5-95% spread of ``phi`` is below ``tol``, stalls (``STALL``) or no step is possible. Returns the map and
     ``{"iterations", "density_spread"}``; the map never has more folded faces than it started with."""
     from scipy.sparse import diags
@@ -271,7 +277,11 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
         vel /= np.maximum(3 * m, 1e-300)[:, None]
         vel -= np.einsum("ij,ij->i", vel, s)[:, None] * s          # tangent to the sphere
         folded_before = sphere_flips(s, f)
-        step = min(1.0, 0.5 * float(np.percentile(_inversion_step(s, f, vel, n), 0.5)))
+        limit = np.minimum(_inversion_step(s, f, vel, n), 1e30)
+        step = min(1.0, 0.5 * float(np.percentile(limit, HOLD_PERCENTILE if hold else 0.5)))
+        if hold:
+            s = _held_step(s, f, step * vel, folded_before)
+            continue
         for _ in range(10):
             s_new = untangle(normalise(s + step * vel), f, adj, folded_before)
             if s_new is not None:
@@ -283,10 +293,55 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     return s, {"iterations": it, "density_spread": spread}
 
 
+def _held_step(s: np.ndarray, f: np.ndarray, move: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """``s + move`` on the sphere, with the vertices of every face it would fold (beyond ``allowed``)
+    held at ``s``, repeated until no face folds (holding every vertex gives ``s`` back)."""
+    trial = normalise(s + move)
+    free = np.ones(len(s), dtype=bool)
+    while True:
+        bad = sphere_flips(trial, f) & ~allowed
+        back = np.zeros(len(s), dtype=bool)
+        back[f[bad].ravel()] = True
+        back &= free
+        if not back.any():
+            return trial
+        trial[back] = s[back]
+        free &= ~back
+
+
+def _in_triangles(s, f, queries, cand):
+    """For each query, the first candidate face ``cand (q, k)`` of the map ``s`` that contains it (central
+    projection onto the face's plane) with its barycentrics, and whether one did; where none did, the
+    first candidate (the nearest centre) with its barycentrics clamped."""
+    t = s[f[cand]]                                     # (q, k, 3 corners, 3)
+    u = queries[:, None, :]
+    e1, e2 = t[:, :, 1] - t[:, :, 0], t[:, :, 2] - t[:, :, 0]
+    nrm = np.cross(e1, e2)
+    denom = np.einsum("qkd,qkd->qk", nrm, np.broadcast_to(u, nrm.shape))
+    lam = np.einsum("qkd,qkd->qk", nrm, t[:, :, 0]) / np.where(np.abs(denom) > 1e-300, denom, 1e-300)
+    p = lam[..., None] * u - t[:, :, 0]
+    d00, d01, d11 = (np.einsum("qkd,qkd->qk", e1, e1), np.einsum("qkd,qkd->qk", e1, e2),
+                     np.einsum("qkd,qkd->qk", e2, e2))
+    d20, d21 = np.einsum("qkd,qkd->qk", p, e1), np.einsum("qkd,qkd->qk", p, e2)
+    det = np.maximum(d00 * d11 - d01 * d01, 1e-300)
+    b1 = (d11 * d20 - d01 * d21) / det
+    b2 = (d00 * d21 - d01 * d20) / det
+    b = np.stack([1 - b1 - b2, b1, b2], -1)
+    inside = (b >= -1e-9).all(axis=-1) & (denom > 0)
+    ok = inside.any(axis=1)
+    pick = np.where(ok, np.argmax(inside, axis=1), 0)
+    r = np.arange(len(cand))
+    out = b[r, pick]
+    clamped = np.clip(out, 0, None)
+    clamped /= np.maximum(clamped.sum(axis=1, keepdims=True), 1e-300)
+    return cand[r, pick], np.where(ok[:, None], out, clamped), ok
+
+
 def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8):
     """Source face ``(q,)`` and barycentrics ``(q, 3)`` of unit vectors ``queries`` on the spherical map
-    ``s`` (central projection onto each candidate triangle's plane; the nearest candidate is clamped
-    where none contains the query)."""
+    ``s`` (central projection onto the triangles whose centres are nearest, then onto every triangle for
+    the few queries none of those contains; the nearest candidate is clamped where no face contains
+    the query)."""
     from scipy.spatial import cKDTree
 
     centres = normalise(s[f].mean(axis=1))
@@ -295,39 +350,24 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8):
     face = np.full(q, -1, dtype=np.int64)
     bary = np.zeros((q, 3))
     todo = np.arange(q)
-    for kk in (k, 64):
+    for kk in (k, 64, len(f)):
         if not len(todo):
             break
-        _, cand = tree.query(queries[todo], k=min(kk, len(f)))
-        cand = np.atleast_2d(cand)
-        t = s[f[cand]]                                     # (q, k, 3 corners, 3)
-        u = queries[todo][:, None, :]
-        e1, e2 = t[:, :, 1] - t[:, :, 0], t[:, :, 2] - t[:, :, 0]
-        nrm = np.cross(e1, e2)
-        denom = np.einsum("qkd,qkd->qk", nrm, np.broadcast_to(u, nrm.shape))
-        lam = np.einsum("qkd,qkd->qk", nrm, t[:, :, 0]) / np.where(np.abs(denom) > 1e-300, denom, 1e-300)
-        p = lam[..., None] * u - t[:, :, 0]
-        d00, d01, d11 = (np.einsum("qkd,qkd->qk", e1, e1), np.einsum("qkd,qkd->qk", e1, e2),
-                         np.einsum("qkd,qkd->qk", e2, e2))
-        d20, d21 = np.einsum("qkd,qkd->qk", p, e1), np.einsum("qkd,qkd->qk", p, e2)
-        det = np.maximum(d00 * d11 - d01 * d01, 1e-300)
-        b1 = (d11 * d20 - d01 * d21) / det
-        b2 = (d00 * d21 - d01 * d20) / det
-        b0 = 1 - b1 - b2
-        inside = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9) & (denom > 0)
-        ok = inside.any(axis=1)
-        pick = np.argmax(inside, axis=1)
-        r = np.arange(len(todo))
-        sel = todo[ok]
-        face[sel] = cand[r[ok], pick[ok]]
-        bary[sel] = np.stack([b0, b1, b2], -1)[r[ok], pick[ok]]
-        if kk == 64 or ok.all():
-            rest = todo[~ok]
-            if len(rest):   # folded neighbourhood: the nearest candidate, clamped
-                b = np.clip(np.stack([b0, b1, b2], -1)[r[~ok], 0], 0, None)
-                face[rest] = cand[r[~ok], 0]
-                bary[rest] = b / np.maximum(b.sum(axis=1, keepdims=True), 1e-300)
-            todo = np.array([], dtype=np.int64)
-        else:
-            todo = todo[~ok]
+        if kk < len(f):
+            _, cand = tree.query(queries[todo], k=min(kk, len(f)))
+            cand = np.atleast_2d(cand)
+        else:   # a big face beside many tiny ones is not among the nearest centres: try every face
+            cand = np.broadcast_to(np.arange(len(f)), (len(todo), len(f)))
+        chunk = max(1, 250_000 // cand.shape[1])
+        got_face, got_bary, inside = [], [], []
+        for c0 in range(0, len(todo), chunk):
+            fc, bc, ok = _in_triangles(s, f, queries[todo[c0:c0 + chunk]], cand[c0:c0 + chunk])
+            got_face.append(fc)
+            got_bary.append(bc)
+            inside.append(ok)
+        fc, bc, ok = np.concatenate(got_face), np.concatenate(got_bary), np.concatenate(inside)
+        if kk == k:   # where no face contains a query (a folded neighbourhood): the nearest, clamped
+            face[todo], bary[todo] = fc, bc
+        face[todo[ok]], bary[todo[ok]] = fc[ok], bc[ok]
+        todo = todo[~ok]
     return face, bary

@@ -163,3 +163,41 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     assert d.max() < 1e-9 * mesh.diagonal
     # the repair is not paid for in distance: the issue's star-tier Chamfer and Hausdorff still hold
     assert rep["distance"]["chamfer_pct"] <= 0.1 and rep["distance"]["hausdorff_pct"] <= 2.0
+
+
+def _capsule_source(height: float, radius: float) -> SourceMesh:
+    import trimesh
+
+    return _source(trimesh.creation.capsule(height=height, radius=radius, count=[24, 24]))
+
+
+def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding():
+    """A long thin capsule (a limb: 10 times longer than it is thick): its conformal map squeezes the
+    ends past what equalisation can open, so the map starts from the progressive embedding, which is
+    one-to-one, and the lattice covers the whole capsule."""
+    from morph.refine import uncovered_share
+    from morph.sphere_embed import progressive_embedding
+
+    mesh = _capsule_source(1.6, 0.08)
+    s = progressive_embedding(mesh.vertices, mesh.faces)
+    assert s is not None and not sphere_flips(s, mesh.faces).any()
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(2000, 3))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    _, bary = locate(s, mesh.faces, q)
+    assert (bary >= -1e-9).all()
+    res = fit(mesh, FitSettings(rows=32, cols=64))
+    assert "progressive embedding" in res.stats.refine["method"], res.stats.refine
+    assert uncovered_share(mesh, res.lattice) <= 0.01
+    d = ClosestPointIndex(mesh.vertices, mesh.faces).query(res.lattice.positions).distance
+    assert d.max() < 1e-9 * mesh.diagonal
+
+
+def test_triceratops_limbs_are_reached(assets):
+    """The quaternius Triceratops (legs, horns, tail): fitted through the progressive embedding, it
+    meets the hard tier's distance thresholds (Chamfer <= 0.3%, Hausdorff <= 5%, F-score >= 0.90)."""
+    mesh = load_mesh(assets / "quaternius/Triceratops/Triceratops.obj")
+    res = fit(mesh, FitSettings())
+    assert "progressive embedding" in res.stats.refine["method"], res.stats.refine
+    d = fit_report(mesh, res.lattice, res.stats)["distance"]
+    assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d

@@ -1,0 +1,203 @@
+"""A one-to-one map of a closed genus-0 mesh onto the unit sphere that does not squeeze limbs: the
+start of the refinement's density equalisation where the conformal map (:func:`morph.spherical.
+conformal_flow`) squeezes legs, horns and fingers to patches too small for double precision (a
+conformal map shrinks a limb by a factor exponential in its length over its girth; on the quaternius
+Triceratops and Male_Casual its smallest faces are 1e-18 and 1e-22 of the sphere, and no flow can
+open what rounding has already merged).
+
+The construction is the progressive-mesh embedding of Shapiro and Tal 1998 ("Polyhedron realization
+for shape transformation") and Praun and Hoppe 2003 ("Spherical parametrization and remeshing"), with
+the density equalisation of :mod:`morph.spherical` in place of their stretch optimisation:
+
+1. **Simplify** by half-edge collapses (shortest edge first, in rounds of collapses that do not touch
+   each other, each one legal by the link condition) down to a tetrahedron; the vertices that stay
+   keep their places, so every level is a coarser version of the shape.
+2. **Embed** the tetrahedron as a regular one on the sphere (with the mesh's winding).
+3. **Undo the collapses**, one round (level) at a time, in reverse order. A vertex split puts the
+   removed vertex back a small step from the vertex it was merged into, along the bisector of the
+   wedge its faces came from (a valid star stays valid under a small enough split), then as far toward
+   the mean of its neighbours as every face around the two stays counter-clockwise: the map is
+   one-to-one at every step. After each level the map of that level is equalised toward the areas of
+   its faces on the (coarse) shape (``equalise_density(hold=True)``, a few steps): a level's faces are
+   never tiny, so the equalisation is well resolved, and the next level starts from a balanced map.
+
+On Triceratops the 5-95% spread of log density left for the final equalisation falls from 21 (the
+conformal map) to about 6.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .spherical import equalise_density, face_areas, normalise, sphere_flips
+
+#: equalisation steps after each level
+LEVEL_STEPS = 5
+
+
+def _tetrahedron(f4: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """Positions on the unit sphere of the 4 vertices ``ids`` of the 4 faces ``f4`` (a regular
+    tetrahedron, mirrored if needed so that the faces wind counter-clockwise seen from outside)."""
+    reg = normalise(np.array([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]]))
+    pos = {int(i): reg[k] for k, i in enumerate(ids)}
+    t = np.array([[pos[int(a)] for a in face] for face in f4])
+    if (np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(1)) < 0).all():
+        pos[int(ids[0])], pos[int(ids[1])] = reg[1], reg[0]
+    return np.array([pos[int(i)] for i in ids])
+
+
+def _simplify(f: np.ndarray, v: np.ndarray):
+    """Half-edge collapses down to 4 vertices: ``(rounds, cur, alive_face, vfaces)``, where each round
+    is a list of ``(removed, kept, faces whose corner was renamed, faces removed)``, ``cur`` the faces
+    with their corners renamed, ``alive_face`` the faces left and ``vfaces`` each vertex's faces left."""
+    n = len(v)
+    cur = f.copy()
+    alive_face = np.ones(len(f), dtype=bool)
+    vfaces = [set() for _ in range(n)]
+    for k, face in enumerate(f):
+        for a in face:
+            vfaces[a].add(k)
+    nbr = [set() for _ in range(n)]
+    for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]):
+        nbr[a].add(b)
+        nbr[b].add(a)
+    alive = n
+    rounds = []
+    while alive > 4:
+        fa = cur[alive_face]
+        e = np.concatenate([fa[:, [0, 1]], fa[:, [1, 2]], fa[:, [2, 0]]])
+        e = np.unique(np.sort(e, axis=1), axis=0)
+        order = np.argsort(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1), kind="stable")
+        touched = np.zeros(n, dtype=bool)
+        done = []
+        for a, b in e[order]:
+            if alive <= 4:
+                break
+            if touched[a] or touched[b]:
+                continue
+            # remove the vertex of lower degree into the other (keeps the stars rounder)
+            rm, keep = (a, b) if len(nbr[a]) <= len(nbr[b]) else (b, a)
+            common = nbr[rm] & nbr[keep]
+            if len(common) != 2 or len(nbr[rm]) < 3 or len(nbr[keep]) + len(nbr[rm]) - 4 < 3:
+                continue
+            if alive == 5 and len(nbr[keep]) + len(nbr[rm]) - 4 != 3:
+                continue
+            shared = vfaces[rm] & vfaces[keep]
+            if len(shared) != 2:
+                continue
+            renamed = sorted(vfaces[rm] - shared)
+            for k in renamed:
+                cur[k][cur[k] == rm] = keep
+                vfaces[keep].add(k)
+            for k in shared:
+                alive_face[k] = False
+                for c in cur[k]:
+                    vfaces[c].discard(k)
+            vfaces[rm] = set()
+            for x in nbr[rm]:
+                nbr[x].discard(rm)
+                if x != keep:
+                    nbr[x].add(keep)
+                    nbr[keep].add(x)
+            nbr[rm] = set()
+            touched[rm] = touched[keep] = True
+            for x in nbr[keep]:
+                touched[x] = True
+            done.append((int(rm), int(keep), np.array(renamed, dtype=np.int64), np.array(sorted(shared), dtype=np.int64)))
+            alive -= 1
+        if not done:
+            raise ValueError("no legal edge collapse left")
+        rounds.append(done)
+    return rounds, cur, alive_face, vfaces
+
+
+def _wound(s: np.ndarray, tri: np.ndarray) -> bool:
+    t = s[tri]
+    return bool((np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(1)) > 0).all())
+
+
+def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
+    """Where the split puts ``rm`` back beside ``keep``: a small step from ``keep`` along the bisector
+    of the wedge its faces came from (valid for a small enough step, as ``keep``'s star is), then as far
+    toward ``goal`` as every face in ``tri`` stays wound counter-clockwise; ``None`` if nothing is."""
+    p = s[keep]
+    third = [int(next(c for c in face if c not in (keep, rm))) for face in shared]
+    a, b = s[third[0]], s[third[1]]
+    e1 = a - (a @ p) * p
+    e1 /= max(np.linalg.norm(e1), 1e-300)
+    e2 = np.cross(p, e1)
+
+    def angle(x):
+        return float(np.arctan2(x @ e2, x @ e1)) % (2 * np.pi)
+
+    tb = angle(b)
+    if renamed_face is not None:
+        others = [c for c in renamed_face if c not in (keep, rm)]
+        ref = angle(0.5 * (s[others[0]] + s[others[1]]) - p)
+    else:
+        ref = 0.5 * tb
+    mid = 0.5 * tb if 0 < ref < tb else 0.5 * (tb + 2 * np.pi)
+    direction = np.cos(mid) * e1 + np.sin(mid) * e2
+    reach = 0.5 * min(np.linalg.norm(a - p), np.linalg.norm(b - p))
+    start = None
+    for _ in range(60):
+        s[rm] = normalise((p + reach * direction)[None])[0]
+        if _wound(s, tri):
+            start = s[rm].copy()
+            break
+        reach *= 0.5
+    if start is None:
+        return None
+    step = 1.0
+    for _ in range(20):
+        s[rm] = normalise((start + step * (goal - start))[None])[0]
+        if _wound(s, tri):
+            return s[rm].copy()
+        step *= 0.5
+    return start
+
+
+def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
+    """Module doc: vertex positions ``(n, 3)`` on the unit sphere, one-to-one with the faces ``f`` of a
+    closed genus-0 mesh, or ``None`` if the construction fails (it should not on such a mesh)."""
+    n = len(v)
+    try:
+        rounds, cur, alive_face, vfaces = _simplify(f, v)
+    except ValueError:
+        return None
+    ids = np.unique(cur[alive_face])
+    if len(ids) != 4 or alive_face.sum() != 4:
+        return None
+    s = np.zeros((n, 3))
+    s[ids] = _tetrahedron(cur[alive_face], ids)
+    for done in reversed(rounds):
+        for rm, keep, renamed, shared in reversed(done):
+            for k in renamed:
+                cur[k][cur[k] == keep] = rm
+                vfaces[keep].discard(k)
+                vfaces[rm].add(k)
+            alive_face[shared] = True
+            for k in shared:
+                for c in cur[k]:
+                    vfaces[c].add(k)
+            fan = np.concatenate([renamed, shared])
+            ring = np.unique(cur[fan])
+            ring = ring[(ring != rm)]
+            around = np.unique(np.concatenate([fan, np.array(sorted(vfaces[keep]), dtype=np.int64)]))
+            tri = cur[around]
+            pos = _split_position(s, keep, cur[shared], cur[renamed[0]] if len(renamed) else None, rm,
+                                  normalise(s[ring].mean(0)[None])[0], tri)
+            if pos is None:
+                return None
+            s[rm] = pos
+        # equalise this level's map toward the areas of its faces on the coarse shape
+        fl = cur[alive_face]
+        sub = np.unique(fl)
+        remap = np.full(n, -1, dtype=np.int64)
+        remap[sub] = np.arange(len(sub))
+        fs = remap[fl]
+        s[sub], _ = equalise_density(s[sub], fs, face_areas(v[sub], fs), iterations=LEVEL_STEPS, stages=1,
+                                     hold=True)
+    if sphere_flips(s, f).any():
+        return None
+    return s
