@@ -112,6 +112,7 @@ def _simplify(f: np.ndarray, v: np.ndarray):
 
 
 def _wound(s: np.ndarray, tri: np.ndarray) -> bool:
+    """Whether every face ``tri`` of the map ``s`` winds counter-clockwise seen from outside."""
     t = s[tri]
     return bool((np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(1)) > 0).all())
 
