@@ -77,6 +77,12 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
         back = trimesh.load(exp, process=False)
         assert face_quality(np.asarray(back.vertices), np.asarray(back.faces), report["source"]["diagonal"])["degenerate"] == 0
         assert load_lattice(out).n_points == 64 * 128 + 2
+        if stem == "Triceratops":
+            # legs, horns and tail reached through the progressive embedding: the refinement issue's
+            # hard-tier distance thresholds (Chamfer <= 0.3%, Hausdorff <= 5%, F-score >= 0.90)
+            assert "progressive embedding" in report["refinement"]["method"], report["refinement"]
+            d = report["distance"]
+            assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d
 
 
 def test_heatmap_picture(tmp_path, assets, morph_cli):

@@ -192,12 +192,3 @@ def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding
     d = ClosestPointIndex(mesh.vertices, mesh.faces).query(res.lattice.positions).distance
     assert d.max() < 1e-9 * mesh.diagonal
 
-
-def test_triceratops_limbs_are_reached(assets):
-    """The quaternius Triceratops (legs, horns, tail): fitted through the progressive embedding, it
-    meets the hard tier's distance thresholds (Chamfer <= 0.3%, Hausdorff <= 5%, F-score >= 0.90)."""
-    mesh = load_mesh(assets / "quaternius/Triceratops/Triceratops.obj")
-    res = fit(mesh, FitSettings())
-    assert "progressive embedding" in res.stats.refine["method"], res.stats.refine
-    d = fit_report(mesh, res.lattice, res.stats)["distance"]
-    assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d
