@@ -9,17 +9,18 @@ lattice through a **map from the sphere onto the source** whenever the source al
 * **one closed, manifold, genus-0 body** (after welding coincident vertices): the source is mapped
   bijectively onto the unit sphere (:mod:`morph.spherical`: conformalized mean-curvature flow, Mobius
   centring, then a density-equalising flow so that every region of the surface, cavities and limbs
-  included, gets its share of the sphere; where the conformal map squeezes limbs past what the flow
-  can open, the progressive embedding of :mod:`morph.sphere_embed` starts it instead). The map is turned to the lattice frame by the rotation that
-  best matches the stage-1 ray hits (Kabsch), so the paper's layout is kept: ring ``r`` near the
-  heights the paper's slices give it, column 0 toward the frame's ``x``. Each lattice point's
-  direction on the unit sphere is then looked up in the map: its source triangle and barycentrics
-  give its position (exactly on the source) and its attributes by the fit's rules. Because the
-  lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice points keep their
-  order on the surface; the inside of a vase, the hollow under a cap and a waist are reached because
-  they are part of the map. Lattice triangles still left facing away from the surface (across a horn
-  tip or a crease) have their corners moved on the sphere (:mod:`morph.flip_repair`). Everything is
-  invariant under rotating, translating and scaling the source together with the lattice frame.
+  included, gets its share of the sphere; where the conformal map squeezes limbs past what the flow can
+  open, the progressive embedding of :mod:`morph.sphere_embed` starts it instead). The map is turned to
+  the lattice frame by the rotation that best matches the stage-1 ray hits (Kabsch), so the paper's
+  layout is kept: ring ``r`` near the heights the paper's slices give it, column 0 toward the frame's
+  ``x``. Each lattice point's direction on the unit sphere is then looked up in the map: its source
+  triangle and barycentrics give its position (exactly on the source) and its attributes by the fit's
+  rules. Because the lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice
+  points keep their order on the surface; the inside of a vase, the hollow under a cap and a waist are
+  reached because they are part of the map. Lattice triangles still left facing away from the surface
+  (across a horn tip or a crease) have their corners moved on the sphere (:mod:`morph.flip_repair`).
+  Everything is invariant under rotating, translating and scaling the source together with the lattice
+  frame.
 * **anything else** (several bodies, holes, handles, non-manifold edges): the envelope refinement of
   :mod:`morph.refine_envelope` (two-sided non-rigid ICP on the stage-1 lattice), and the fit report's
   uncovered share says what it leaves.
@@ -223,7 +224,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     pull, share, q, _ = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     # triangles left facing away from the surface across horn tips and creases: move their corners
-    q, (positions, face, bary), mend = repair_flips(q.copy(), lattice.faces, place, closest, mesh, ~keep)
+    _, (positions, face, bary), mend = repair_flips(q.copy(), lattice.faces, place, closest, mesh, ~keep)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
