@@ -8,7 +8,7 @@ packs points closer there (curvature weight), yet not always enough.
 
 :func:`repair_flips` moves only the corners of such triangles, and only on the sphere: a few candidate
 directions around each corner (rings of a fifth and two fifths of the local grid spacing, and the mean
-of its grid neighbours) are placed on the source through the map, and a corner takes the candidate
+of its grid neighbours; once those mend nothing more, rings of 0.7 and 1 spacing for the corners left) are placed on the source through the map, and a corner takes the candidate
 that leaves the fewest of its own triangles flipped, then the fewest with a minimum angle below 2
 degrees, then the smallest move. A candidate's triangle counts as flipped if its normal is against
 the source's face normal at the closest point of its centre, against the other face where that point
@@ -26,6 +26,8 @@ import numpy as np
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
 RINGS = (0.2, 0.4)
+#: the rings tried once the near ones leave nothing to mend (stubborn corners only)
+WIDE_RINGS = (0.7, 1.0)
 #: candidate directions per ring
 DIRECTIONS = 8
 #: a lattice triangle's minimum angle below this counts against a candidate (the report's 2-degree rule)
@@ -70,7 +72,7 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     return out
 
 
-def _score(verts, q, pos, faces, incidence, adj, place, closest, normals):
+def _score(verts, q, pos, faces, incidence, adj, place, closest, normals, rings):
     """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
     (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""
     source_normals, smooth_normals, smooth_faces, across = normals
@@ -83,7 +85,7 @@ def _score(verts, q, pos, faces, incidence, adj, place, closest, normals):
     t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
     t2 = np.cross(q[verts], t1)
     cands = [q[verts], nb_mean]
-    for r in RINGS:
+    for r in rings:
         for k in range(DIRECTIONS):
             a = 2 * np.pi * k / DIRECTIONS
             cands.append(q[verts] + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
@@ -158,6 +160,7 @@ def repair_flips(q: np.ndarray, faces: np.ndarray, place, closest, mesh, movable
     adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     adj = ((adj + adj.T) > 0).tocsr()
     moved = np.zeros(n, dtype=bool)
+    rings = RINGS
     p = 0
     for p in range(1, passes + 1):
         if not flipped.any():
@@ -167,7 +170,7 @@ def repair_flips(q: np.ndarray, faces: np.ndarray, place, closest, mesh, movable
         if not len(verts):
             break
         # scored in chunks: the closest-point queries of all candidates at once can be large
-        parts = [_score(verts[c:c + CHUNK], q, pos, faces, incidence, adj, place, closest, normals)
+        parts = [_score(verts[c:c + CHUNK], q, pos, faces, incidence, adj, place, closest, normals, rings)
                  for c in range(0, len(verts), CHUNK)]
         cands = np.concatenate([x[0] for x in parts])
         cpos = np.concatenate([x[1][0] for x in parts])
@@ -190,7 +193,10 @@ def repair_flips(q: np.ndarray, faces: np.ndarray, place, closest, mesh, movable
             pick = i * nc + best[i]
             pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
         if not taken.any():
-            break
+            if rings is WIDE_RINGS:
+                break
+            rings = WIDE_RINGS     # the near rings are spent: the wide ones for what is left
+            continue
         moved |= taken
         near = np.unique(incidence[np.flatnonzero(taken)].indices)
         flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
