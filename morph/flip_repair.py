@@ -23,6 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .report import triangle_angles
+from .spherical import sphere_flips
+
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
 RINGS = (0.2, 0.4)
@@ -42,19 +45,6 @@ def _normals(t: np.ndarray) -> np.ndarray:
     """Unit normals of triangles ``t (..., 3, 3)``."""
     n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
     return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
-
-
-def _min_angle_deg(t: np.ndarray) -> np.ndarray:
-    """Smallest corner angle (degrees) of triangles ``t (..., 3, 3)``."""
-    out = None
-    for k in range(3):
-        a = t[..., (k + 1) % 3, :] - t[..., k, :]
-        b = t[..., (k + 2) % 3, :] - t[..., k, :]
-        c = np.einsum("...d,...d->...", a, b) / np.maximum(
-            np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-300)
-        ang = np.degrees(np.arccos(np.clip(c, -1, 1)))
-        out = ang if out is None else np.minimum(out, ang)
-    return out
 
 
 def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, which: np.ndarray, closest,
@@ -104,8 +94,8 @@ def _score(verts, q, pos, faces, incidence, adj, place, closest, normals, rings)
     rows, cols = np.nonzero(corner)
     t3[:, rows, cols] = np.swapaxes(cpos[slot[rows]], 0, 1)
     ts[:, rows, cols] = np.swapaxes(cands[slot[rows]], 0, 1)
-    fold = np.einsum("cpd,cpd->cp", np.cross(ts[:, :, 1] - ts[:, :, 0], ts[:, :, 2] - ts[:, :, 0]),
-                     ts.sum(axis=2)) <= 0
+    corners = np.arange(t3.size // 3).reshape(-1, 3)       # the candidate triangles, flat
+    fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
     # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
     cc = closest.query(t3.mean(axis=2).reshape(-1, 3), k=6, exact=False)
     # the strict test of the module doc
@@ -117,7 +107,7 @@ def _score(verts, q, pos, faces, incidence, adj, place, closest, normals, rings)
     flip = ((np.einsum("ij,ij->i", nrm, smooth) < 0)
             | (np.einsum("ij,ij->i", nrm, source_normals[cc.face]) < 0)
             | (on_edge & (np.einsum("ij,ij->i", nrm, source_normals[np.maximum(other, 0)]) < 0))).reshape(nc, -1)
-    thin = _min_angle_deg(t3) < MIN_ANGLE_DEG
+    thin = (triangle_angles(t3.reshape(-1, 3), corners).min(axis=1) < MIN_ANGLE_DEG).reshape(nc, -1)
     per = lambda x: np.stack([np.bincount(slot, weights=x[c].astype(np.float64), minlength=nv)
                               for c in range(nc)], axis=1)          # (v, c)
     move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]

@@ -111,12 +111,6 @@ def _simplify(f: np.ndarray, v: np.ndarray):
     return rounds, cur, alive_face, vfaces
 
 
-def _wound(s: np.ndarray, tri: np.ndarray) -> bool:
-    """Whether every face ``tri`` of the map ``s`` winds counter-clockwise seen from outside."""
-    t = s[tri]
-    return bool((np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(1)) > 0).all())
-
-
 def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
     """Where the split puts ``rm`` back beside ``keep``: a small step from ``keep`` along the bisector
     of the wedge its faces came from (valid for a small enough step, as ``keep``'s star is), then as far
@@ -143,7 +137,7 @@ def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
     start = None
     for _ in range(60):
         s[rm] = normalise((p + reach * direction)[None])[0]
-        if _wound(s, tri):
+        if not sphere_flips(s, tri).any():
             start = s[rm].copy()
             break
         reach *= 0.5
@@ -152,7 +146,7 @@ def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
     step = 1.0
     for _ in range(20):
         s[rm] = normalise((start + step * (goal - start))[None])[0]
-        if _wound(s, tri):
+        if not sphere_flips(s, tri).any():
             return s[rm].copy()
         step *= 0.5
     return start
