@@ -116,12 +116,13 @@ def _score(verts, q, pos, faces, incidence, adj, place, closest, normals, rings)
     return cands, (cpos, cface, cbary), score
 
 
-def repair_flips(q: np.ndarray, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
-                 passes: int = 8) -> tuple[np.ndarray, tuple, dict]:
-    """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere; ``place(q) -> (positions,
-    face, bary)`` puts directions on the source ``mesh`` (``closest`` is its closest-point index);
-    ``movable``: points that may move (not pins). Returns the new directions, ``place`` of them, and
-    ``{"flipped_before", "flipped_after", "moved", "passes"}`` (flipped by the report's test)."""
+def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
+                 passes: int = 8) -> tuple[tuple, dict]:
+    """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere, and ``placed``:
+    ``place(q)``, where ``place(q) -> (positions, face, bary)`` puts directions on the source ``mesh``
+    (``closest`` is its closest-point index);
+    ``movable``: points that may move (not pins); ``q`` is moved in place. Returns ``place`` of the new
+    directions and ``{"flipped_before", "flipped_after", "moved", "passes"}`` (flipped by the report's test)."""
     from scipy.sparse import coo_matrix
 
     from .lattice import vertex_normals
@@ -141,7 +142,7 @@ def repair_flips(q: np.ndarray, faces: np.ndarray, place, closest, mesh, movable
     across = across.reshape(-1, 3)
     normals = (source_normals, smooth_normals, smooth_faces, across)
     n = len(q)
-    pos, sface, sbary = (x.copy() for x in place(q))
+    pos, sface, sbary = (x.copy() for x in placed)
     flipped = _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals)
     before = int(flipped.sum())
     incidence = coo_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
@@ -190,5 +191,5 @@ def repair_flips(q: np.ndarray, faces: np.ndarray, place, closest, mesh, movable
         moved |= taken
         near = np.unique(incidence[np.flatnonzero(taken)].indices)
         flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
-    return q, (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
-                       "moved": int(moved.sum()), "passes": p}
+    return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
+                                 "moved": int(moved.sum()), "passes": p}

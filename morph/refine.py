@@ -221,10 +221,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
         elif share <= limit:
             best = (pull, share, q, placed)
-    pull, share, q, _ = best
+    pull, share, q, placed = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     # triangles left facing away from the surface across horn tips and creases: move their corners
-    _, (positions, face, bary), mend = repair_flips(q.copy(), lattice.faces, place, closest, mesh, ~keep)
+    (positions, face, bary), mend = repair_flips(q.copy(), placed, lattice.faces, place, closest, mesh, ~keep)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
