@@ -337,6 +337,60 @@ def _in_triangles(s, f, queries, cand):
     return cand[r, pick], np.where(ok[:, None], out, clamped), ok
 
 
+_ACROSS_CACHE: dict = {}
+
+
+def face_across(f: np.ndarray) -> np.ndarray:
+    """``(m, 3)``: for each face and corner ``k``, the face across the edge opposite ``k`` (-1 where that
+    edge does not have exactly two faces). Cached for the last mesh asked."""
+    key = (f.shape, hash(f.tobytes()))
+    if key in _ACROSS_CACHE:
+        return _ACROSS_CACHE[key]
+    m = len(f)
+    a = np.concatenate([f[:, (k + 1) % 3] for k in range(3)])
+    b = np.concatenate([f[:, (k + 2) % 3] for k in range(3)])
+    edge = np.minimum(a, b).astype(np.int64) * (int(f.max()) + 1) + np.maximum(a, b)
+    order = np.argsort(edge, kind="stable")
+    across = np.full(3 * m, -1, dtype=np.int64)
+    same = edge[order[:-1]] == edge[order[1:]]
+    single = same & np.r_[True, ~same[:-1]] & np.r_[~same[1:], True]
+    x, y = order[:-1][single], order[1:][single]
+    across[x], across[y] = y % m, x % m
+    out = across.reshape(3, m).T.copy()
+    _ACROSS_CACHE.clear()
+    _ACROSS_CACHE[key] = out
+    return out
+
+
+#: steps a point-location walk takes across edges before the query goes to the wider searches
+WALK_STEPS = 24
+
+
+def _walk(s: np.ndarray, f: np.ndarray, queries: np.ndarray, start: np.ndarray):
+    """From the faces ``start``, step across the edge each query lies beyond (the most negative of its
+    three side tests) until a face contains it: ``(face, found)``. On a one-to-one map this reaches the
+    face containing the query in a few steps, even past a big face among many tiny ones."""
+    across = face_across(f)
+    face = start.copy()
+    found = np.zeros(len(queries), dtype=bool)
+    todo = np.arange(len(queries))
+    for _ in range(WALK_STEPS):
+        t = s[f[face[todo]]]
+        u = queries[todo]
+        side = np.stack([np.einsum("ij,ij->i", u, np.cross(t[:, (k + 1) % 3], t[:, (k + 2) % 3]))
+                         for k in range(3)], axis=1)
+        inside = (side >= 0).all(axis=1)
+        found[todo[inside]] = True
+        todo, side = todo[~inside], side[~inside]
+        if not len(todo):
+            break
+        nxt = across[face[todo], np.argmin(side, axis=1)]
+        ok = nxt >= 0
+        face[todo[ok]] = nxt[ok]
+        todo = todo[ok]
+    return face, found
+
+
 def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8):
     """Source face ``(q,)`` and barycentrics ``(q, 3)`` of unit vectors ``queries`` on the spherical map
     ``s`` (central projection onto the triangles whose centres are nearest, then onto every triangle for
@@ -350,9 +404,20 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8):
     face = np.full(q, -1, dtype=np.int64)
     bary = np.zeros((q, 3))
     todo = np.arange(q)
-    for kk in (k, 64, len(f)):
+    for kk in (k, 0, 64, len(f)):
         if not len(todo):
             break
+        if kk == 0:    # a walk from the nearest centre's face
+            _, near = tree.query(queries[todo], k=1)
+            wf, hit = _walk(s, f, queries[todo], np.atleast_1d(near))
+            if hit.any():
+                fc, bc, ok = _in_triangles(s, f, queries[todo[hit]], wf[hit][:, None])
+                idx = todo[hit][ok]
+                face[idx], bary[idx] = fc[ok], bc[ok]
+                done = np.zeros(len(todo), dtype=bool)
+                done[np.flatnonzero(hit)[ok]] = True
+                todo = todo[~done]
+            continue
         if kk < len(f):
             _, cand = tree.query(queries[todo], k=min(kk, len(f)))
             cand = np.atleast_2d(cand)
