@@ -53,6 +53,8 @@ def main() -> None:
                 how = ""
                 if refine:
                     how = ("sph" if "why_not_spherical" not in r else f"env ({r['why_not_spherical']})")
+                    if (r.get("relax") or {}).get("kept") and "why_not_spherical" not in r:
+                        how += "+relax"
                     if limits is not None:
                         failed = [k for k, ok in passes(d, q, limits).items() if not ok]
                         how += "  all met" if not failed else "  missed: " + ", ".join(failed)

@@ -17,7 +17,10 @@ lattice through a **map from the sphere onto the source** whenever the source al
   triangle and barycentrics give its position (exactly on the source) and its attributes by the fit's
   rules. Because the lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice
   points keep their order on the surface; the inside of a vase, the hollow under a cap and a waist are
-  reached because they are part of the map. Lattice triangles still left facing away from the surface
+  reached because they are part of the map. Where the map leaves more than ``MAX_UNCOVERED`` of the
+  source uncovered (its density equalisation stalls on the tiny faces of a squeezed flipper or foot),
+  the lattice is evened out on the source through the map (:mod:`morph.lattice_relax`), and kept if
+  that cuts the uncovered share by a fifth or more. Lattice triangles still left facing away from the surface
   (across a horn tip or a crease) have their corners moved on the sphere (:mod:`morph.flip_repair`).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
@@ -39,6 +42,7 @@ from .closest import ClosestPointIndex
 from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
 from .flip_repair import repair_flips
+from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
 from .sphere_embed import progressive_embedding
 from .report import triangle_angles
@@ -86,6 +90,11 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
     if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the estimate will do
         d[far] = ClosestPointIndex(lattice.positions, lattice.faces).query(pts[far]).distance
     return float((d > thr).mean())
+
+
+#: the lattice relaxation (:mod:`morph.lattice_relax`) is kept where it leaves at most this share of
+#: the uncovered area the map alone leaves
+RELAX_KEEP = 0.8
 
 
 #: how far the rings may move from their even latitudes toward those of their stage-1 hits (tried in
@@ -223,6 +232,16 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             best = (pull, share, q, placed)
     pull, share, q, placed = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
+    relax = None
+    if share > MAX_UNCOVERED:   # parts the map left short of points (flippers, feet): even the lattice out
+        gain = np.ones(len(mesh.faces))
+        gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
+        q2, placed2, relax = relax_density(q, placed, lattice.faces, place, lambda pl: gain[pl[1]], ~keep,
+                                           unit_points(lattice.rows, lattice.cols))
+        share2 = uncovered_share(mesh, lattice.replace(positions=placed2[0]))
+        relax.update(uncovered_check=[share, share2], kept=bool(share2 < RELAX_KEEP * share))
+        if relax["kept"]:
+            q, placed, share = q2, placed2, share2
     # triangles left facing away from the surface across horn tips and creases: move their corners
     (positions, face, bary), mend = repair_flips(q.copy(), placed, lattice.faces, place, closest, mesh, ~keep)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
@@ -235,7 +254,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     misfit = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", hit_sphere @ rot.T, directions[hit]), -1, 1)))
     return out, {"method": f"spherical map ({start}, density equalisation), turned to the stage-1 hits",
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
-                 "layout_pull": pull, "uncovered_check": share, "flip_repair": mend,
+                 "layout_pull": pull, "uncovered_check": share, "flip_repair": mend, "relax": relax,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
                  "repairs": list(sm.notes), "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}

@@ -83,6 +83,15 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
             assert "progressive embedding" in report["refinement"]["method"], report["refinement"]
             d = report["distance"]
             assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d
+        if stem == "penguin":
+            # flippers and feet the map's equalisation leaves short: the lattice relaxation is kept and
+            # the penguin meets the star-like tier's distances (Chamfer <= 0.1%, Hausdorff <= 2%,
+            # F-score >= 0.97, normals <= 8 degrees) as a spherical fit
+            relax = report["refinement"]["relax"]
+            assert relax["kept"] and relax["uncovered_check"][1] < 0.5 * relax["uncovered_check"][0], relax
+            d = report["distance"]
+            assert d["chamfer_pct"] <= 0.1 and d["hausdorff_pct"] <= 2.0 and d["fscore_0.5pct"]["f"] >= 0.97, d
+            assert d["normal_deviation_deg"]["mean"] <= 8.0, d
 
 
 def test_heatmap_picture(tmp_path, assets, morph_cli):

@@ -192,3 +192,34 @@ def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding
     d = ClosestPointIndex(mesh.vertices, mesh.faces).query(res.lattice.positions).distance
     assert d.max() < 1e-9 * mesh.diagonal
 
+
+
+def test_lattice_relaxation_evens_out_a_crowded_lattice():
+    """On a sphere (the map is the identity), a lattice whose rings are crowded toward one pole goes
+    back to the even lattice (the wanted one there): after 300 steps the 5-95% spread of the log area
+    excess is under a tenth of what it was and the rings' mean polar angles are within 15% of their
+    starting error; the grid never folds, every point stays on the surface and no triangle gets an
+    angle under 2 degrees."""
+    from morph.lattice import lattice_faces, unit_points
+    from morph.lattice_relax import relax_density
+    from morph.report import triangle_angles
+
+    rows, cols = 16, 32
+    faces = lattice_faces(rows, cols)
+    even = np.pi * (np.arange(rows) + 1) / (rows + 1)
+    crowded = np.pi * (even / np.pi) ** 1.6
+    q0 = unit_points(rows, cols, crowded)
+
+    def place(q):
+        return q.copy(), np.zeros(len(q), dtype=np.int64), np.tile([1.0, 0.0, 0.0], (len(q), 1))
+
+    movable = np.ones(len(q0), dtype=bool)
+    q, placed, stats = relax_density(q0, place(q0), faces, place, lambda pl: np.ones(len(pl[0])), movable,
+                                     unit_points(rows, cols), iterations=300)
+    start, end = stats["log_excess_spread"]
+    assert end <= 0.1 * start, stats
+    ring_theta = np.arccos(np.clip(q[:-2, 1], -1, 1)).reshape(rows, cols).mean(axis=1)
+    assert np.abs(ring_theta - even).mean() <= 0.15 * np.abs(crowded - even).mean()
+    assert not sphere_flips(q, faces).any()
+    assert np.allclose(np.linalg.norm(placed[0], axis=1), 1.0)
+    assert triangle_angles(placed[0], faces).min() >= 2.0
