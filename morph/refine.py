@@ -19,8 +19,9 @@ lattice through a **map from the sphere onto the source** whenever the source al
   points keep their order on the surface; the inside of a vase, the hollow under a cap and a waist are
   reached because they are part of the map. Where the map leaves more than ``MAX_UNCOVERED`` of the
   source uncovered (its density equalisation stalls on the tiny faces of a squeezed flipper or foot),
-  the lattice is evened out on the source through the map (:mod:`morph.lattice_relax`), and kept if
-  that cuts the uncovered share by a fifth or more. Lattice triangles still left facing away from the surface
+  and the envelope refinement would cover more, the lattice is evened out on the source through the
+  map (:mod:`morph.lattice_relax`), and kept if that cuts the uncovered share by a fifth or more. It
+  moves the lattice off the layout the models share, so it is the last resort before the envelope. Lattice triangles still left facing away from the surface
   (across a horn tip or a crease) have their corners moved on the sphere (:mod:`morph.flip_repair`).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
@@ -162,11 +163,12 @@ def density_weight(v: np.ndarray, f: np.ndarray, n_points: int, normal_turn: flo
 
 
 def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
-                     closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:
+                     closest: ClosestPointIndex | None = None, relax_when=lambda share: True) -> tuple[Lattice, dict]:
     """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
     or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
     the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
-    than ``MAX_CONFORMAL_SPREAD``."""
+    than ``MAX_CONFORMAL_SPREAD``. ``relax_when(uncovered share)``: whether a map that leaves more than
+    ``MAX_UNCOVERED`` uncovered is relaxed (:mod:`morph.lattice_relax`)."""
     t0 = time.perf_counter()
     v, f, source_face = sm.vertices, sm.faces, sm.source_face
     weight = density_weight(v, f, lattice.n_points)
@@ -233,7 +235,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     pull, share, q, placed = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     relax = None
-    if share > MAX_UNCOVERED:   # parts the map left short of points (flippers, feet): even the lattice out
+    if share > MAX_UNCOVERED and relax_when(share):   # parts left short of points (flippers, feet)
         gain = np.ones(len(mesh.faces))
         gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
         q2, placed2, relax = relax_density(q, placed, lattice.faces, place, lambda pl: gain[pl[1]], ~keep,
@@ -266,21 +268,35 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     ``refine_method = "auto"``: the spherical map where the source can be made one closed genus-0 body,
     started from the conformal map, or from the progressive embedding where the conformal map is
     unusable; where the spherical map leaves more than ``MAX_UNCOVERED`` of the area uncovered, the
-    envelope refinement is run too and the one covering more is kept.
+    envelope refinement is run too; where it covers more, the map's lattice is first relaxed
+    (:mod:`morph.lattice_relax`), and the one covering more is kept.
     """
     method = settings.refine_method
+    envelope = {}
+
+    def envelope_fit():
+        """The envelope refinement and its uncovered share (run once, where it is needed)."""
+        if not envelope:
+            other, other_stats = refine_envelope(mesh, lattice, settings, closest)
+            other_stats["uncovered_check"] = uncovered_share(mesh, other)
+            envelope["fit"] = (other, other_stats)
+        return envelope["fit"]
+
+    # the relaxation moves the lattice off the layout shared across models, so it is the last resort
+    # before the envelope: only where the envelope would cover more than the map
+    relax_when = (lambda share: True) if method == "spherical" else \
+        (lambda share: envelope_fit()[1]["uncovered_check"] < share)
     out, stats = None, "refine_method = 'envelope'"
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
-            out, stats = refine_spherical(mesh, lattice, settings, sm, closest)
+            out, stats = refine_spherical(mesh, lattice, settings, sm, closest, relax_when)
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:
         if method == "spherical" or stats["uncovered_check"] <= MAX_UNCOVERED:
             return out, stats
-        other, other_stats = refine_envelope(mesh, lattice, settings, closest)
-        other_stats["uncovered_check"] = uncovered_share(mesh, other)
+        other, other_stats = envelope_fit()
         if other_stats["uncovered_check"] >= stats["uncovered_check"]:
             stats["envelope_uncovered_check"] = other_stats["uncovered_check"]
             return out, stats
