@@ -71,25 +71,21 @@ MAX_UNCOVERED = 0.03
 def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
     """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
     the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
-    samples. A sample near a dense set
-    of points on the lattice's triangles is covered for sure; only the others get an exact
-    closest-point query (a lattice with long thin triangles makes those slow, so not where more than a
-    tenth are far: then the dense estimate, which can only overstate, is returned)."""
-    from scipy.spatial import cKDTree
-
-    from .closest import _subdivision_barycentrics, sample_surface
+    samples. The best of the triangles of the nearest sites of the lattice's closest-point index is an
+    upper bound of each sample's distance, so a sample within the threshold of it is covered for sure;
+    only the others get the exact query (a lattice with long thin triangles makes those slow, so not
+    where more than a tenth are far: then the bound, which can only overstate, is returned)."""
+    from .closest import sample_surface
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces, samples, seed=3)
     # the diagonal of the source's box in the lattice frame: turns with the source and the frame
     local = mesh.vertices @ lattice.ellipsoid.world_from_local
     thr = 0.005 * float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
-    tri = lattice.positions[lattice.faces]
-    dense = np.concatenate([np.einsum("kj,fjd->fkd", _subdivision_barycentrics(4), tri).reshape(-1, 3),
-                            lattice.positions])
-    d, _ = cKDTree(dense).query(pts)
+    index = ClosestPointIndex(lattice.positions, lattice.faces)
+    d = index.query(pts, k=8, exact=False).distance
     far = np.flatnonzero(d > thr)
-    if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the estimate will do
-        d[far] = ClosestPointIndex(lattice.positions, lattice.faces).query(pts[far]).distance
+    if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the bound will do
+        d[far] = index.query(pts[far]).distance
     return float((d > thr).mean())
 
 
