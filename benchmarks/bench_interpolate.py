@@ -2,7 +2,9 @@
 (Hair, Socks, Eyes, Pants, Skin, Shirt), each with a 64x128 lattice, morphing into the triceratops
 (three parts; the other three shrink into points) with principal part frames, a parent and part
 scenarios: the time to interpolate one frame (all parts: frames by slerp, shapes, colours, normals),
-as frames per second, and the time to write one frame's mesh (PLY with colours and normals).
+as frames per second, then with the blended in-between normals (``[timeline] normals = "blend"``, one
+vertex-normal pass per part in mid-morph), and the time to write one frame's mesh (PLY with colours and
+normals).
 Target: >= 1000 interpolated frames per second on 2 cores (the paper's whole system ran at 11).
 
     MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_interpolate.py
@@ -69,6 +71,16 @@ def main() -> None:
         best, med = min(runs), float(np.median(runs))
         print(f"interpolation: {1e3 * med:.3f} ms per frame (median of 5 x 400 frames, best {1e3 * best:.3f} ms): "
               f"{1 / med:.0f} frames per second")
+        runs = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for u in us[::4]:
+                player.state(0, float(u))
+                player.blend_geometric_normals()
+            runs.append((time.perf_counter() - t0) / len(us[::4]))
+        med = float(np.median(runs))
+        print(f"interpolation with the blended normals (timeline.normals = 'blend', the lattice's own vertex "
+              f"normals per part): {1e3 * med:.3f} ms per frame: {1 / med:.0f} frames per second")
         pos, col, nor, _ = frame_state(fs, 100)
         times = []
         for i in range(5):

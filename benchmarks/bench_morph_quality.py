@@ -1,7 +1,8 @@
 """Morph quality benchmark (issue: morph sequences), on the paper's duck -> triceratops pair at 64x128:
 
 * lattice triangles flipped in the in-between frames: a triangle is flipped when its geometric normal
-  points against the mean of its interpolated vertex normals; counted at the two keyframes and in every
+  points against the mean of the frame's vertex normals (as rendered: ``[timeline] normals = "blend"``,
+  and for comparison ``"interpolated"``); counted at the two keyframes and in every
   in-between frame, reporting those flipped in some in-between frame but at neither end (target 0);
   and, geometry only, the triangles that fold over during the morph (their orientation reversed against
   their orientation at both ends);
@@ -14,6 +15,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import tempfile
 from pathlib import Path
@@ -44,8 +46,35 @@ def face_normals(pos, faces) -> np.ndarray:
     return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
 
 
-def main() -> None:
+def flip_counts(fs, mode: str) -> None:
+    """Prints the flipped and folded triangles of ``fs``'s frames, with its ``[timeline] normals`` mode."""
     from morph.animate import frame_state
+
+    tl = fs.scene.timeline
+    ends, end_normals = [], []
+    for f in (tl.start, tl.last):
+        pos, _, nor, _ = frame_state(fs, f)
+        ends.append(flipped(pos, nor, fs.faces))
+        end_normals.append(face_normals(pos, fs.faces))
+    at_ends = ends[0] | ends[1]
+    during = np.zeros(len(fs.faces), bool)
+    folded = np.zeros(len(fs.faces), bool)
+    worst = 0
+    for f in range(tl.start + 1, tl.last):
+        pos, _, nor, _ = frame_state(fs, f)
+        fl = flipped(pos, nor, fs.faces)
+        during |= fl
+        worst = max(worst, int(fl.sum()))
+        g = face_normals(pos, fs.faces)
+        folded |= (np.einsum("ij,ij->i", g, end_normals[0]) < 0) & (np.einsum("ij,ij->i", g, end_normals[1]) < 0)
+    print(f"normals = {mode!r}: {len(fs.faces)} lattice triangles; flipped at the duck {int(ends[0].sum())}, at the "
+          f"triceratops {int(ends[1].sum())}; in some in-between frame {int(during.sum())} (most in one frame {worst}); "
+          f"flipped in between but at neither end: {int((during & ~at_ends).sum())} (target 0)")
+    print(f"geometric folds: triangles whose orientation in some in-between frame is reversed against both "
+          f"ends' orientations (the lattice folding over during the morph): {int(folded.sum())}")
+
+
+def main() -> None:
     from render.sequence import run_demo
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -55,28 +84,8 @@ def main() -> None:
         from morph.scene_file import load_scene
 
         fs = fit_scene(load_scene(scene))
-        tl = fs.scene.timeline
-        ends, end_normals = [], []
-        for f in (tl.start, tl.last):
-            pos, _, nor, _ = frame_state(fs, f)
-            ends.append(flipped(pos, nor, fs.faces))
-            end_normals.append(face_normals(pos, fs.faces))
-        at_ends = ends[0] | ends[1]
-        during = np.zeros(len(fs.faces), bool)
-        folded = np.zeros(len(fs.faces), bool)
-        worst = 0
-        for f in range(tl.start + 1, tl.last):
-            pos, _, nor, _ = frame_state(fs, f)
-            fl = flipped(pos, nor, fs.faces)
-            during |= fl
-            worst = max(worst, int(fl.sum()))
-            g = face_normals(pos, fs.faces)
-            folded |= (np.einsum("ij,ij->i", g, end_normals[0]) < 0) & (np.einsum("ij,ij->i", g, end_normals[1]) < 0)
-        print(f"{len(fs.faces)} lattice triangles; flipped at the duck {int(ends[0].sum())}, at the triceratops "
-              f"{int(ends[1].sum())}; in some in-between frame {int(during.sum())} (most in one frame {worst}); "
-              f"flipped in between but at neither end: {int((during & ~at_ends).sum())} (target 0)")
-        print(f"geometric folds: triangles whose orientation in some in-between frame is reversed against both "
-              f"ends' orientations (the lattice folding over during the morph): {int(folded.sum())}")
+        for mode in ("blend", "interpolated"):
+            flip_counts(dataclasses.replace(fs, scene=dataclasses.replace(fs.scene, normals=mode)), mode)
         res = run_demo(scene, Path(tmp) / "demo")
         jumps = json.loads((Path(tmp) / "demo" / "swap_jumps.json").read_text())
         for k, j in sorted(jumps.items()):

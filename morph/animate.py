@@ -342,6 +342,8 @@ def frame_state(fs: FittedScene, frame: int):
     """Positions, colours, normals of ``frame`` (normalised frame), and its :class:`FrameTime`."""
     ft = fs.scene.timeline.at(frame)
     pos, col, nor = fs.player.state(ft.segment, ft.u)
+    if fs.scene.normals == "blend":
+        nor = fs.player.blend_geometric_normals()
     return pos.copy(), col.copy(), nor.copy(), ft
 
 

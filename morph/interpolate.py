@@ -6,7 +6,8 @@ Each keyframe lattice is first placed in a normalised frame (centred on its boun
 scaled to unit diagonal): its ``world_from_part`` frame is that translation and scale. Per time step
 the shapes are interpolated in the normalised frame and placed by the interpolated frame: translation
 linearly, scale geometrically. Colours are interpolated in linear light; normals are interpolated and
-renormalised (cheap and smooth; they are recomputed by the renderer only where the user asks).
+renormalised here; sequences turn them toward the in-between lattice's own normals in mid-morph
+(``[timeline] normals``, :mod:`morph.part_morph`).
 """
 
 from __future__ import annotations

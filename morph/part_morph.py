@@ -21,9 +21,15 @@ reach 0).
 Positions are float64 (the keyframes come back exactly); colours and normals float32, which is what
 the renderer and the files keep. Normals are interpolated in part-local coordinates, rotated by the
 frame and renormalised (the length of a blend of two unit vectors is known from their dot product,
-kept per point): cheap, smooth
-and consistent with the colours; recomputing them from the interpolated lattice would add a per-frame
-mesh pass for no visible gain at lattice resolution.
+kept per point). Between two models whose corresponding lattice triangles face very differently (the
+duck's body and the triceratops' legs: half of them differ by more than 48 degrees), those normals
+can point against the in-between lattice they shade: 521 of the duck -> triceratops pair's 16384
+triangles at some in-between frame, rendered dark. So with ``[timeline] normals = "blend"`` (the
+default) the frame's normals turn toward the lattice's own vertex normals by ``sin^2(pi t)`` of the
+part's time (:meth:`TrackPlayer.blend_geometric_normals`): the keyframes keep their source normals
+(``t`` = 0 or 1, with zero rate of change there, so no jump into the swap), and mid-morph the shading
+follows the geometry (274 such triangles are left: where the in-between lattice itself folds).
+``"interpolated"`` keeps the interpolated normals alone (one mesh pass fewer per frame).
 """
 
 from __future__ import annotations
@@ -32,9 +38,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lattice import vertex_normals
 from .parts import PartFrame, blend_frames, quat_from_matrix
 
 GROWN_SCALE = 0.0
+
+#: in-between normals (``[timeline] normals``): see the module doc
+NORMALS = ("blend", "interpolated")
 _EYE = np.eye(3)
 
 
@@ -85,6 +95,7 @@ class TrackPlayer:
         self._tmp4 = [np.empty((n, 4)) for n in sizes]
         self._sq = [np.empty(n, np.float32) for n in sizes]
         self._m = [np.empty((4, 3)) for _ in sizes]
+        self.part_t = [0.0] * len(self.tracks)      # each track's own time in the last state()
         # local shapes in homogeneous coordinates, so the frame is applied by one matrix product
         self.local4 = [[np.hstack([x, np.ones((len(x), 1))]) for x in t.local] for t in self.tracks]
         unit = lambda n: n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)   # noqa: E731
@@ -133,6 +144,7 @@ class TrackPlayer:
         sl = self.slices[i]
         pos, col, nor = self.pos[sl], self.col[sl], self.nor[sl]
         a, b = segment, min(segment + 1, len(tr.local) - 1)
+        self.part_t[i] = t
         rt = frame.rotation.T
         turned = not (rt == _EYE).all()
         m = self._m[i]                              # [[s R^T], [origin]]: placing is one product
@@ -180,6 +192,22 @@ class TrackPlayer:
         for job in jobs:
             self._fill(*job)
         return self.pos, self.col, self.nor
+
+
+    def blend_geometric_normals(self) -> np.ndarray:
+        """After :meth:`state`: the normals of every track in mid-morph turned toward the lattice's own
+        (area-weighted vertex normals of its interpolated positions) by ``sin^2(pi t)`` of its own time
+        ``t`` (module doc); keyframes (``t`` of 0 or 1) keep theirs. In place; returns the normals."""
+        for i, tr in enumerate(self.tracks):
+            t = self.part_t[i]
+            if not 0.0 < t < 1.0:
+                continue
+            sl = self.slices[i]
+            own = vertex_normals(self.pos[sl], tr.faces)
+            w = np.sin(np.pi * t) ** 2
+            x = (1.0 - w) * self.nor[sl] + w * own
+            self.nor[sl] = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+        return self.nor
 
 
 def tracks_state(tracks, segment: int, u: float):

@@ -12,6 +12,7 @@
     start = 1                  # number of the first frame (1001 as in film)
     easing = "smoothstep"      # linear | smoothstep | ease_in | ease_out | ease_in_out | cubic_bezier
     bezier = [0.25, 0.1, 0.25, 1.0]
+    normals = "blend"          # blend | interpolated: in-between shading normals (morph/part_morph.py)
 
     [render]                   # and [camera], [[light]], [ground], [material]: morph/render_settings.py
     quality = "preview"
@@ -56,6 +57,7 @@ from . import config
 from .errors import MorphInputError
 from .render_settings import CameraSpec, GroundSpec, LightSpec, MaterialSpec, RenderSpec, apply_quality, ENVIRONMENT_LIGHTS
 from .parts import SPLITS
+from .part_morph import NORMALS
 from .settings import FitSettings
 from .timeline import EASINGS, Timeline
 
@@ -100,6 +102,9 @@ class TimelineSpec:
     bezier: tuple[float, float, float, float] = field(default=(0.25, 0.1, 0.25, 1.0), metadata={
         "doc": "cubic_bezier control points x1, y1, x2, y2 (x in 0..1)"})
     start: int = field(default=1, metadata={"doc": "number of the first frame (e.g. 1001)", "range": (-10 ** 7, 10 ** 7)})
+    normals: str = field(default="blend", metadata={
+        "doc": "in-between normals: blend (the keyframes' normals turning into the lattice's own in mid-morph) "
+               "or interpolated (the keyframes' normals, renormalised)", "choices": NORMALS})
 
 
 @dataclass(frozen=True)
@@ -135,6 +140,7 @@ class Scene:
     renames: tuple = ()             # per keyframe: {part name in the model: canonical name}
     part_specs: tuple = ()          # PartSpec per named part
     pairing: str = "name"
+    normals: str = "blend"          # in-between normals (timeline.normals; morph/part_morph.py)
 
 
 def _resolve(value: str, base: Path, where: str) -> Path:
@@ -198,4 +204,4 @@ def load_scene(path: str | Path) -> Scene:
     return Scene(path, tuple(meshes), tuple(textures), tuple(yaws), tuple(fits), timeline, spec.render,
                  spec.camera, tuple(lights), spec.ground, spec.material,
                  tuple(k.parts for k in spec.keyframe), tuple(dict(k.rename) for k in spec.keyframe),
-                 tuple(spec.part), spec.parts.pairing)
+                 tuple(spec.part), spec.parts.pairing, tl.normals)

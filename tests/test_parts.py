@@ -317,3 +317,35 @@ def test_node_frames_from_the_file_turn_a_part_rigidly(tmp_path):
         fit_scene(load_scene(tmp_path / "bad.toml"))
     f = node_frame(np.diag([2.0, 2.0, 2.0, 1.0]), np.zeros(3), 4.0)
     assert np.isclose(f.scale, 0.5) and np.allclose(f.rotation, np.eye(3))
+
+
+def test_blended_normals_follow_the_in_between_lattice_and_keep_the_keyframes():
+    """Keyframe normals that point one way (+z) on a ball: interpolated, they stand against the in-between
+    lattice on its lower half; ``blend`` turns them into the lattice's own vertex normals by sin^2(pi t):
+    mid-morph no triangle faces against its shading normals, the normals stay unit length, and at the
+    keyframes they are the keyframes' exactly."""
+    from morph.lattice import vertex_normals
+    from morph.part_morph import TrackPlayer
+
+    ball = ellipsoid_points(Ellipsoid(np.zeros(3), np.ones(3)), ROWS, COLS)
+    player = TrackPlayer([_track("ball", [ball, 1.5 * ball], kind="bbox")])
+
+    def against(pos, nor):
+        t = pos[FACES]
+        g = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        return int((np.einsum("ij,ij->i", g, nor[FACES].mean(axis=1)) < 0).sum())
+
+    pos, _, nor = player.state(0, 0.5)
+    assert against(pos, nor) > 0.3 * len(FACES)                 # the +z normals on the lower half
+    blended = player.blend_geometric_normals().copy()
+    assert against(pos, blended) == 0
+    assert np.allclose(blended, vertex_normals(pos, FACES), atol=1e-6)    # sin^2(pi / 2) = 1
+    pos, _, nor = player.state(0, 0.25)
+    interp = nor.astype(np.float64)
+    x = 0.5 * interp + 0.5 * vertex_normals(pos, FACES)
+    assert np.allclose(player.blend_geometric_normals(), x / np.linalg.norm(x, axis=1, keepdims=True), atol=1e-6)
+    for u in (0.0, 1.0):
+        _, _, nor = player.state(0, u)
+        keep = nor.copy()
+        assert np.array_equal(player.blend_geometric_normals(), keep)
+    assert np.allclose(np.linalg.norm(blended, axis=1), 1.0, atol=1e-6)
