@@ -38,7 +38,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .lattice import vertex_normals
 from .parts import PartFrame, blend_frames, quat_from_matrix
 
 GROWN_SCALE = 0.0
@@ -96,6 +95,7 @@ class TrackPlayer:
         self._sq = [np.empty(n, np.float32) for n in sizes]
         self._m = [np.empty((4, 3)) for _ in sizes]
         self.part_t = [0.0] * len(self.tracks)      # each track's own time in the last state()
+        self._incidence = [None] * len(self.tracks)  # per track, vertex x face (blend_geometric_normals)
         # local shapes in homogeneous coordinates, so the frame is applied by one matrix product
         self.local4 = [[np.hstack([x, np.ones((len(x), 1))]) for x in t.local] for t in self.tracks]
         unit = lambda n: n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)   # noqa: E731
@@ -203,7 +203,14 @@ class TrackPlayer:
             if not 0.0 < t < 1.0:
                 continue
             sl = self.slices[i]
-            own = vertex_normals(self.pos[sl], tr.faces)
+            if self._incidence[i] is None:
+                from scipy.sparse import coo_matrix
+                f = tr.faces
+                self._incidence[i] = coo_matrix((np.ones(f.size), (f.ravel(), np.repeat(np.arange(len(f)), 3))),
+                                                shape=(sl.stop - sl.start, len(f))).tocsr()
+            tri = self.pos[sl][tr.faces]
+            own = self._incidence[i] @ np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # area-weighted
+            own /= np.maximum(np.linalg.norm(own, axis=1, keepdims=True), 1e-300)
             w = np.sin(np.pi * t) ** 2
             x = (1.0 - w) * self.nor[sl] + w * own
             self.nor[sl] = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
