@@ -23,12 +23,13 @@ the renderer and the files keep. Normals are interpolated in part-local coordina
 frame and renormalised (the length of a blend of two unit vectors is known from their dot product,
 kept per point). Between two models whose corresponding lattice triangles face very differently (the
 duck's body and the triceratops' legs: half of them differ by more than 48 degrees), those normals
-can point against the in-between lattice they shade: 521 of the duck -> triceratops pair's 16384
-triangles at some in-between frame, rendered dark. So with ``[timeline] normals = "blend"`` (the
+can point against the in-between lattice they shade: 518 of the duck -> triceratops pair's 16384
+triangles at some in-between frame (and at neither end), rendered dark. So with ``[timeline] normals = "blend"`` (the
 default) the frame's normals turn toward the lattice's own vertex normals by ``sin^2(pi t)`` of the
 part's time (:meth:`TrackPlayer.blend_geometric_normals`): the keyframes keep their source normals
 (``t`` = 0 or 1, with zero rate of change there, so no jump into the swap), and mid-morph the shading
-follows the geometry (274 such triangles are left: where the in-between lattice itself folds).
+follows the geometry (271 such triangles are left: where the in-between lattice itself crumples;
+``benchmarks/bench_morph_quality.py``).
 ``"interpolated"`` keeps the interpolated normals alone (one mesh pass fewer per frame).
 """
 
@@ -192,7 +193,6 @@ class TrackPlayer:
         for job in jobs:
             self._fill(*job)
         return self.pos, self.col, self.nor
-
 
     def blend_geometric_normals(self) -> np.ndarray:
         """After :meth:`state`: the normals of every track in mid-morph turned toward the lattice's own
