@@ -63,6 +63,10 @@ MAX_DENSITY_GAIN = 16.0
 #: equalised (tiny triangles of squeezed limbs); the progressive embedding is used instead
 MAX_CONFORMAL_SPREAD = 18.0
 
+#: a conformal map whose flat triangles cover less than this share of the sphere's area has collapsed
+#: (an inscribed cube still covers 64%); the progressive embedding is used instead
+MIN_SPHERE_COVER = 0.5
+
 #: a spherical map that leaves more of the source than this farther than 0.5% of the diagonal from the
 #: lattice is compared with the envelope refinement, and the better of the two is kept
 MAX_UNCOVERED = 0.03
@@ -177,7 +181,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             s, folds = fixed, 0
     lo, hi = np.percentile(spherical.log_density(spherical.face_areas(s, f), f, weight / weight.sum(), len(s)), [5, 95])
     why = None
-    if folds or hi - lo > MAX_CONFORMAL_SPREAD or not np.isfinite(s).all():
+    cover = float(spherical.face_areas(s, f).sum() / (4 * np.pi)) if np.isfinite(s).all() else 0.0
+    if cover < MIN_SPHERE_COVER:   # the flow pinched (a thin bar between two balls): the map collapsed
+        why = f"the conformal map collapses (its triangles cover {100 * cover:.2g}% of the sphere)"
+    elif folds or hi - lo > MAX_CONFORMAL_SPREAD:
         why = (f"the conformal map folds {folds} faces" if folds else
                f"the conformal map squeezes limbs by e^{hi - lo:.0f}")
     if why is None:

@@ -223,3 +223,22 @@ def test_lattice_relaxation_evens_out_a_crowded_lattice():
     assert not sphere_flips(q, faces).any()
     assert np.allclose(np.linalg.norm(placed[0], axis=1), 1.0)
     assert triangle_angles(placed[0], faces).min() >= 2.0
+
+
+def test_a_collapsed_conformal_map_is_caught():
+    """Two balls joined by a thin bar (a waist): the conformal flow pinches the bar and the map collapses
+    onto two points of the sphere. The refinement must see it (its triangles cover almost none of the
+    sphere) instead of equalising the collapsed map, and still reach the whole dumbbell."""
+    import trimesh
+
+    from morph.refine import uncovered_share
+
+    m = trimesh.creation.capsule(height=4.0, radius=1.0, count=[48, 48])
+    z = np.asarray(m.vertices)[:, 2]
+    bar = np.clip((1.0 - np.abs(z)) / 0.3, 0, 1)          # radius 1 at the ends, 0.15 along the bar
+    m.vertices[:, :2] *= (1 - 0.85 * bar)[:, None]
+    mesh = _source(m)
+    res = fit(mesh, FitSettings(rows=32, cols=64))
+    r = res.stats.refine
+    assert "collapses" in str(r.get("why_not_spherical", r.get("method"))), r
+    assert uncovered_share(mesh, res.lattice) <= 0.03
