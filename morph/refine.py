@@ -127,7 +127,12 @@ def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols
     med = np.minimum(med, np.pi - gap * (rows - np.arange(rows)))
     for k in range(1, rows):
         med[k] = max(med[k], med[k - 1] + gap)
-    return (1 - pull) * even + pull * med
+    out = (1 - pull) * even + pull * med
+    # the bands next to the poles keep at least their unfitted shape (the first ring half as far from its
+    # pole as the second, as on the even grid): closer, their triangles fall under 2 degrees
+    out[0] = max(out[0], 0.5 * out[1])
+    out[-1] = min(out[-1], np.pi - 0.5 * (np.pi - out[-2]))
+    return out
 
 
 def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray:

@@ -242,3 +242,21 @@ def test_a_collapsed_conformal_map_is_caught():
     r = res.stats.refine
     assert "collapses" in str(r.get("why_not_spherical", r.get("method"))), r
     assert uncovered_share(mesh, res.lattice) <= 0.03
+
+
+def test_pulled_rings_keep_the_pole_bands_in_shape():
+    """Rings pulled toward stage-1 hits that crowd the first ring onto its pole: the first (and last)
+    ring stays at least half as far from its pole as the next one, as on the even grid, so the band of
+    triangles next to each pole keeps its unfitted shape; with no pull the rings are the even ones."""
+    from morph.refine import ring_latitudes
+
+    rows, cols = 8, 4
+    even = np.pi * (np.arange(rows) + 1) / (rows + 1)
+    theta = np.repeat(even, cols)
+    theta[:cols], theta[-cols:] = 0.01, np.pi - 0.01            # hits of the end rings next to the poles
+    hits = np.stack([np.sin(theta), np.cos(theta), np.zeros_like(theta)], axis=1)
+    index = np.arange(rows * cols)
+    assert np.allclose(ring_latitudes(hits, index, rows, cols, 0.0), even)
+    out = ring_latitudes(hits, index, rows, cols, 1.0)
+    assert out[0] >= 0.5 * out[1] - 1e-12 and np.pi - out[-1] >= 0.5 * (np.pi - out[-2]) - 1e-12
+    assert np.all(np.diff(out) > 0)
