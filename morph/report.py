@@ -159,4 +159,13 @@ def summary(report: dict) -> str:
         f"  faces: {q['degenerate']} degenerate, {q.get('flipped', 0)} flipped, min angle p1 {q['min_angle_deg']['p1']:.2f} deg",
         "  time: " + ", ".join(f"{k} {v:.0f} ms" for k, v in report["timings_ms"].items()),
     ]
+    r = report.get("refinement") or {}
+    if r.get("method"):      # which refinement ran, and why not the spherical map where it did not
+        notes = [f"not the spherical map: {r['why_not_spherical']}"] if "why_not_spherical" in r else []
+        if (r.get("relax") or {}).get("kept"):
+            notes.append("lattice relaxed on the model")
+        if r.get("flip_repair"):
+            notes.append(f"flipped {r['flip_repair']['flipped_before']} -> {r['flip_repair']['flipped_after']} "
+                         f"by flip repair")
+        lines.insert(2, "  refined: " + "; ".join([r["method"]] + notes))
     return "\n".join(lines)

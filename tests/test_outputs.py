@@ -104,3 +104,13 @@ def test_heatmap_picture(tmp_path, assets, morph_cli):
     left, right = img[:, : img.shape[1] // 2], img[:, img.shape[1] // 2:]
     assert left.std() > 10 and right.std() > 10          # both panels are drawn
     assert (right[..., 2] > right[..., 1]).mean() > 0.05  # distance colours (blue end of the ramp) present
+
+
+def test_fit_summary_says_which_refinement_ran(tmp_path, assets, morph_cli):
+    vase = assets / "quaternius/Vase/Vase.obj"
+    r = morph_cli("fit", vase, "--rows", 32, "--cols", 64, "-o", tmp_path / "v.npz")
+    assert r.returncode == 0, r.stderr
+    line = next(x for x in r.stdout.splitlines() if x.strip().startswith("refined:"))
+    assert "spherical map" in line and "flip repair" in line, line
+    r = morph_cli("fit", vase, "--rows", 32, "--cols", 64, "--stage", "paper", "-o", tmp_path / "p.npz")
+    assert r.returncode == 0 and "refined:" not in r.stdout, r.stdout
