@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from .report import triangle_angles
-from .spherical import sphere_flips
+from .spherical import face_across, sphere_flips
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -130,16 +130,9 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     source_normals = mesh.face_normals()
     wv, smooth_faces = mesh.welded
     smooth_normals = vertex_normals(wv, smooth_faces)
-    # the face across each side (side k joins corners k and k+1; -1 where not exactly one)
-    _, side_edge = mesh.edge_table
-    flat = side_edge.ravel()
-    order = np.argsort(flat, kind="stable")
-    across = np.full(flat.size, -1, dtype=np.int64)
-    pair = flat[order[:-1]] == flat[order[1:]]
-    single = pair & np.r_[True, ~pair[:-1]] & np.r_[~pair[1:], True]
-    first_side, second_side = order[:-1][single], order[1:][single]
-    across[first_side], across[second_side] = second_side // 3, first_side // 3
-    across = across.reshape(-1, 3)
+    # the face across each side (side k joins corners k and k+1, the edge opposite corner k+2; -1 where
+    # not exactly one)
+    across = face_across(smooth_faces)[:, [2, 0, 1]]
     normals = (source_normals, smooth_normals, smooth_faces, across)
     n = len(q)
     pos, sface, sbary = (x.copy() for x in placed)
