@@ -125,7 +125,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     directions and ``{"flipped_before", "flipped_after", "moved", "passes"}`` (flipped by the report's test)."""
     from scipy.sparse import coo_matrix
 
-    from .lattice import vertex_normals
+    from .lattice import face_incidence, vertex_normals
 
     source_normals = mesh.face_normals()
     wv, smooth_faces = mesh.welded
@@ -138,8 +138,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     pos, sface, sbary = (x.copy() for x in placed)
     flipped = _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals)
     before = int(flipped.sum())
-    incidence = coo_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
-                           shape=(n, len(faces))).tocsr()
+    incidence = face_incidence(faces, n)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     adj = ((adj + adj.T) > 0).tocsr()

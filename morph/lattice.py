@@ -237,6 +237,15 @@ def lattice_graph(rows: int, cols: int):
     return a, (diags(np.asarray(a.sum(axis=1)).ravel()) - a).tocsr()
 
 
+def face_incidence(faces: np.ndarray, n: int):
+    """Vertex-by-face incidence ``(n, m)`` of a triangle mesh as a sparse matrix of ones (row ``v``:
+    the faces around ``v``; times per-face values, their sum at each vertex)."""
+    from scipy.sparse import coo_matrix
+
+    return coo_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
+                      shape=(n, len(faces))).tocsr()
+
+
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals ``(n, 3)`` of a triangle mesh."""
     tri = points[faces]

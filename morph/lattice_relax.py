@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 from .report import triangle_angles
-from .spherical import normalise, sphere_flips
+from .lattice import face_incidence
+from .spherical import adjacency, face_areas, normalise, sphere_flips
 
 
 #: share of the way toward a triangle's centre per unit of log excess
@@ -36,11 +37,6 @@ HOLD_MIN_ANGLE_DEG = 2.0
 ITERATIONS = 30
 
 
-def _areas(p: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    t = p[faces]
-    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
-
-
 def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, density, movable: np.ndarray,
                   reference: np.ndarray, iterations: int = ITERATIONS) -> tuple[np.ndarray, tuple, dict]:
     """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere; ``placed``: ``place(q)``
@@ -49,24 +45,18 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
     lattice on the unit sphere, whose triangle areas are the shares wanted. Returns the new
     directions, their placement and ``{"iterations", "log_excess_spread", "held"}`` (5-95% spread of
     the log excess at the start and at the end; points held back, all iterations)."""
-    from scipy.sparse import coo_matrix
-
     n = len(q)
     q = q.copy()
     placed = tuple(x.copy() for x in placed)
-    target = _areas(reference, faces)
+    target = face_areas(reference, faces)
     deg = np.bincount(faces.ravel(), minlength=n).astype(np.float64)
-    incidence = coo_matrix((np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
-                           shape=(n, len(faces))).tocsr()
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
-    adj = ((adj + adj.T) > 0).astype(np.float64)
-    adj = adj.multiply(1.0 / np.asarray(adj.sum(axis=1))).tocsr()
+    incidence = face_incidence(faces, n)
+    adj = adjacency(faces, n)
     thin = triangle_angles(placed[0], faces).min(axis=1) < HOLD_MIN_ANGLE_DEG
     spreads, held = [], 0
     for it in range(iterations + 1):
         dens = density(placed)[faces].mean(axis=1)
-        excess = np.log(np.maximum(_areas(placed[0], faces), 1e-300) * dens / np.maximum(target, 1e-300))
+        excess = np.log(np.maximum(face_areas(placed[0], faces), 1e-300) * dens / np.maximum(target, 1e-300))
         excess -= np.median(excess)
         lo, hi = np.percentile(excess, [5, 95])
         spreads.append(float(hi - lo))

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lattice import face_incidence
 from .parts import PartFrame, blend_frames, quat_from_matrix
 
 GROWN_SCALE = 0.0
@@ -204,10 +205,7 @@ class TrackPlayer:
                 continue
             sl = self.slices[i]
             if self._incidence[i] is None:
-                from scipy.sparse import coo_matrix
-                f = tr.faces
-                self._incidence[i] = coo_matrix((np.ones(f.size), (f.ravel(), np.repeat(np.arange(len(f)), 3))),
-                                                shape=(sl.stop - sl.start, len(f))).tocsr()
+                self._incidence[i] = face_incidence(tr.faces, sl.stop - sl.start)
             tri = self.pos[sl][tr.faces]
             own = self._incidence[i] @ np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # area-weighted
             own /= np.maximum(np.linalg.norm(own, axis=1, keepdims=True), 1e-300)
