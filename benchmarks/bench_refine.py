@@ -32,6 +32,25 @@ def passes(d: dict, q: dict, limits: dict) -> dict:
             "angles": q["share_min_angle_ge_2deg"] >= 0.99}
 
 
+def method_label(r: dict) -> str:
+    """``sph`` (spherical map, ``+relax`` where the lattice relaxation was kept) or ``env (why)``."""
+    if "why_not_spherical" in r:
+        return f"env ({r['why_not_spherical']})"
+    return "sph+relax" if (r.get("relax") or {}).get("kept") else "sph"
+
+
+def verdict(d: dict, q: dict, limits: dict) -> str:
+    failed = [k for k, ok in passes(d, q, limits).items() if not ok]
+    return "all met" if not failed else "missed: " + ", ".join(failed)
+
+
+def figures(d: dict, q: dict, r: dict) -> str:
+    """The table's measured columns (header in :func:`main`), from a fit report and refinement stats."""
+    return (f"{d['chamfer_pct']:7.3f} {d['hausdorff_pct']:6.2f} {d['fscore_0.5pct']['f']:6.3f} "
+            f"{d['normal_deviation_deg']['mean']:5.1f} {d['uncovered_area_share']:6.3f} {q['flipped']:5d} "
+            f"{q['degenerate']:5d} {q['share_min_angle_ge_2deg']:6.3f} {r.get('time_ms', 0):6.0f}")
+
+
 def main() -> None:
     from morph.fit import fit
     from morph.fit_file import topology_warnings
@@ -52,16 +71,8 @@ def main() -> None:
                 d, q, r = rep["distance"], rep["quality"], res.stats.refine
                 how = ""
                 if refine:
-                    how = ("sph" if "why_not_spherical" not in r else f"env ({r['why_not_spherical']})")
-                    if (r.get("relax") or {}).get("kept") and "why_not_spherical" not in r:
-                        how += "+relax"
-                    if limits is not None:
-                        failed = [k for k, ok in passes(d, q, limits).items() if not ok]
-                        how += "  all met" if not failed else "  missed: " + ", ".join(failed)
-                print(f"{Path(rel).stem[:24]:24} {'refined' if refine else 'paper':7} {d['chamfer_pct']:7.3f} "
-                      f"{d['hausdorff_pct']:6.2f} {d['fscore_0.5pct']['f']:6.3f} {d['normal_deviation_deg']['mean']:5.1f} "
-                      f"{d['uncovered_area_share']:6.3f} {q['flipped']:5d} {q['degenerate']:5d} "
-                      f"{q['share_min_angle_ge_2deg']:6.3f} {r.get('time_ms', 0):6.0f} {how}")
+                    how = method_label(r) + ("" if limits is None else "  " + verdict(d, q, limits))
+                print(f"{Path(rel).stem[:24]:24} {'refined' if refine else 'paper':7} {figures(d, q, r)} {how}")
             for w in topology_warnings(mesh):
                 print(f"   warning: {w}")
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench_refine import HARD_LIMITS, STAR_LIMITS, passes  # benchmarks/bench_refine.py
+from bench_refine import HARD_LIMITS, STAR_LIMITS, figures, method_label, verdict  # benchmarks/bench_refine.py
 
 
 def sphere_grid(rows: int = 64, cols: int = 96):
@@ -101,14 +101,7 @@ def main() -> None:
         res = fit(mesh, FitSettings(refine=True))
         rep = fit_report(mesh, res.lattice, res.stats)
         d, q, r = rep["distance"], rep["quality"], res.stats.refine
-        how = "sph" if "why_not_spherical" not in r else f"env ({r['why_not_spherical']})"
-        if (r.get("relax") or {}).get("kept") and "why_not_spherical" not in r:
-            how += "+relax"
-        failed = [k for k, ok in passes(d, q, limits).items() if not ok]
-        how += f"  [{tier}] " + ("all met" if not failed else "missed: " + ", ".join(failed))
-        print(f"{name[:22]:22} {len(f):6d} {d['chamfer_pct']:7.3f} {d['hausdorff_pct']:6.2f} "
-              f"{d['fscore_0.5pct']['f']:6.3f} {d['normal_deviation_deg']['mean']:5.1f} {d['uncovered_area_share']:6.3f} "
-              f"{q['flipped']:5d} {q['degenerate']:5d} {q['share_min_angle_ge_2deg']:6.3f} {r.get('time_ms', 0):6.0f} {how}",
+        print(f"{name[:22]:22} {len(f):6d} {figures(d, q, r)} {method_label(r)}  [{tier}] {verdict(d, q, limits)}",
               flush=True)
 
 
