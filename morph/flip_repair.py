@@ -6,17 +6,21 @@ ear rim or a crease can still face away from the surface it stands for (its norm
 source's at the closest point of its centre: the fit report's "flipped" count). The equalisation
 packs points closer there (curvature weight), yet not always enough.
 
-:func:`repair_flips` moves only the corners of such triangles, and only on the sphere: a few candidate
+:func:`repair_flips` moves only the corners of such triangles, and only on the sphere: 16 candidate
 directions around each corner (rings of a fifth and two fifths of the local grid spacing, and the mean
-of its grid neighbours; once those mend nothing more, rings of 0.7 and 1 spacing for the corners left) are placed on the source through the map, and a corner takes the candidate
-that leaves the fewest of its own triangles flipped, then the fewest with a minimum angle below 2
-degrees, then the smallest move. A candidate's triangle counts as flipped if its normal is against
+of its grid neighbours; once those stop lowering the flipped count, rings of 0.7 and 1 spacing) are
+placed on the source through the map, and a corner takes the candidate that leaves the fewest of its
+own triangles flipped, then the fewest with a minimum angle below 2 degrees, then the smallest sum of
+shortfall and move: each triangle's cosine with the source below 0.3 counts in proportion, so a
+triangle that no single move unflips is turned nearer to the surface pass after pass, until a move
+unflips it (LeePerrySmith's and spot's last flipped triangle, most of blub's: 1, 1, 9 -> 0, 0, 2;
+Triceratops 102 -> 58). A candidate's triangle counts as flipped if its normal is against
 the source's face normal at the closest point of its centre, against the other face where that point
 lies on an edge, or against the source's smooth normal there: a strict test, with no jump where two
 faces are equally close, so that a rotated copy of the source takes the same moves. Moves that would
-fold the grid on the sphere are not candidates, a corner moves only if that lowers its count of flipped or thin triangles, and in
-one pass no two neighbours move, so every pass is a valid lattice. Every point stays exactly on the
-source (it is placed through the map), so attributes follow by the fit's rules.
+fold the grid on the sphere are not candidates, and in one pass no two neighbours move, so every pass
+is a valid lattice. Every point stays exactly on the source (it is placed through the map), so
+attributes follow by the fit's rules.
 """
 
 from __future__ import annotations
@@ -32,11 +36,21 @@ RINGS = (0.2, 0.4)
 #: the rings tried once the near ones leave nothing to mend (stubborn corners only)
 WIDE_RINGS = (0.7, 1.0)
 #: candidate directions per ring
-DIRECTIONS = 8
+DIRECTIONS = 16
 #: a lattice triangle's minimum angle below this counts against a candidate (the report's 2-degree rule)
 MIN_ANGLE_DEG = 2.0
 #: faces whose normal has a cosine below this with a corner's source face get the exact flip test
 SUSPECT_COS = 0.9
+#: a triangle's cosine (its normal against the source's, the smaller of the two tests) below this
+#: counts against a candidate in proportion, so a corner can move a flipped triangle toward unflipping
+#: where no single move unflips it
+DEFICIT_COS = 0.3
+#: weight of that shortfall, against a move's length in grid spacings (a flipped triangle weighs 1e4)
+DEFICIT_WEIGHT = 30.0
+#: the least gain in score a move must bring (a grid spacing's move for a shortfall of 1/30 in cosine)
+MIN_GAIN = 0.5
+#: passes without fewer flipped triangles before the wide rings are tried, or the repair stops
+STALE = 3
 #: corners scored at once (bounds the memory of the closest-point queries)
 CHUNK = 256
 
@@ -108,16 +122,20 @@ def _score(verts, q, pos, faces, incidence, adj, place, closest, normals, rings)
             | (np.einsum("ij,ij->i", nrm, source_normals[cc.face]) < 0)
             | (on_edge & (np.einsum("ij,ij->i", nrm, source_normals[np.maximum(other, 0)]) < 0))).reshape(nc, -1)
     thin = (triangle_angles(t3.reshape(-1, 3), corners).min(axis=1) < MIN_ANGLE_DEG).reshape(nc, -1)
+    cos = np.minimum(np.einsum("ij,ij->i", nrm, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
+                     np.einsum("ij,ij->i", nrm, source_normals[cc.face]))
+    deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
     per = lambda x: np.stack([np.bincount(slot, weights=x[c].astype(np.float64), minlength=nv)
                               for c in range(nc)], axis=1)          # (v, c)
     move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]
     # rounded, so that a rotated copy of the source takes the same choices
-    score = np.where(per(fold) > 0, np.inf, 1e4 * per(flip) + 1e2 * per(thin) + np.round(move, 6))
+    score = np.where(per(fold) > 0, np.inf, 1e4 * per(flip) + 1e2 * per(thin)
+                     + np.round(DEFICIT_WEIGHT * per(deficit) + move, 6))
     return cands, (cpos, cface, cbary), score
 
 
 def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
-                 passes: int = 8) -> tuple[tuple, dict]:
+                 passes: int = 24) -> tuple[tuple, dict]:
     """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere, and ``placed``:
     ``place(q)``, where ``place(q) -> (positions, face, bary)`` puts directions on the source ``mesh``
     (``closest`` is its closest-point index);
@@ -144,6 +162,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     adj = ((adj + adj.T) > 0).tocsr()
     moved = np.zeros(n, dtype=bool)
     rings = RINGS
+    best_count, stale = int(flipped.sum()), 0
     p = 0
     for p in range(1, passes + 1):
         if not flipped.any():
@@ -167,21 +186,26 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         blocked = np.zeros(n, dtype=bool)
         for i in np.argsort(-np.round(gain, 6), kind="stable"):
             v = verts[i]
-            if best[i] == 0 or gain[i] < 1e2 or blocked[v]:
-                continue     # only moves that unflip a triangle or mend a thin one
+            if best[i] == 0 or gain[i] < MIN_GAIN or blocked[v]:
+                continue     # only moves that unflip, mend a thin triangle or bring a flipped one nearer
             taken[v] = True
             blocked[v] = True
             blocked[adj[v].indices] = True
             q[v] = cands[i, best[i]]
             pick = i * nc + best[i]
             pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
-        if not taken.any():
+        if taken.any():
+            moved |= taken
+            near = np.unique(incidence[np.flatnonzero(taken)].indices)
+            flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+        count = int(flipped.sum())
+        if count < best_count:
+            best_count, stale = count, 0
+        else:
+            stale += 1
+        if not taken.any() or stale >= STALE:
             if rings is WIDE_RINGS:
                 break
-            rings = WIDE_RINGS     # the near rings are spent: the wide ones for what is left
-            continue
-        moved |= taken
-        near = np.unique(incidence[np.flatnonzero(taken)].indices)
-        flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+            rings, stale = WIDE_RINGS, 0    # the near rings are spent: the wide ones for what is left
     return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
                                  "moved": int(moved.sum()), "passes": p}

@@ -168,12 +168,14 @@ def density_weight(v: np.ndarray, f: np.ndarray, n_points: int, normal_turn: flo
 
 
 def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
-                     closest: ClosestPointIndex | None = None, relax_when=lambda share: True) -> tuple[Lattice, dict]:
+                     closest: ClosestPointIndex | None = None, envelope_share=None) -> tuple[Lattice, dict]:
     """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
     or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
     the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
-    than ``MAX_CONFORMAL_SPREAD``. ``relax_when(uncovered share)``: whether a map that leaves more than
-    ``MAX_UNCOVERED`` uncovered is relaxed (:mod:`morph.lattice_relax`)."""
+    than ``MAX_CONFORMAL_SPREAD``. A map that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed
+    (:mod:`morph.lattice_relax`) where ``envelope_share()`` (the envelope refinement's uncovered share,
+    auto only) is smaller or where it is None; where the envelope still covers more after that, the
+    caller keeps the envelope's lattice, so the flip repair is not run (``"flip_repair": None``)."""
     t0 = time.perf_counter()
     v, f, source_face = sm.vertices, sm.faces, sm.source_face
     weight = density_weight(v, f, lattice.n_points)
@@ -243,7 +245,8 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     pull, share, q, placed = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     relax = None
-    if share > MAX_UNCOVERED and relax_when(share):   # parts left short of points (flippers, feet)
+    envelope_wins = lambda share: envelope_share is not None and envelope_share() < share   # noqa: E731
+    if share > MAX_UNCOVERED and (envelope_share is None or envelope_wins(share)):   # flippers, feet
         gain = np.ones(len(mesh.faces))
         gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
         q2, placed2, relax = relax_density(q, placed, lattice.faces, place, lambda pl: gain[pl[1]], ~keep,
@@ -253,7 +256,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         if relax["kept"]:
             q, placed, share = q2, placed2, share2
     # triangles left facing away from the surface across horn tips and creases: move their corners
-    (positions, face, bary), mend = repair_flips(q.copy(), placed, lattice.faces, place, closest, mesh, ~keep)
+    if share > MAX_UNCOVERED and envelope_wins(share):    # the envelope's lattice is kept
+        (positions, face, bary), mend = (x.copy() for x in placed), None
+    else:
+        (positions, face, bary), mend = repair_flips(q.copy(), placed, lattice.faces, place, closest, mesh, ~keep)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
@@ -292,13 +298,12 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
 
     # the relaxation moves the lattice off the layout shared across models, so it is the last resort
     # before the envelope: only where the envelope would cover more than the map
-    relax_when = (lambda share: True) if method == "spherical" else \
-        (lambda share: envelope_fit()[1]["uncovered_check"] < share)
+    envelope_share = None if method == "spherical" else (lambda: envelope_fit()[1]["uncovered_check"])
     out, stats = None, "refine_method = 'envelope'"
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
-            out, stats = refine_spherical(mesh, lattice, settings, sm, closest, relax_when)
+            out, stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share)
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:
