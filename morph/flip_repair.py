@@ -1,26 +1,33 @@
-"""Mending the few lattice triangles a spherical-map fit leaves lying on their back.
+"""Mending the lattice triangles a spherical-map fit leaves lying on their back, then its thin ones.
 
 The lattice's grid cannot fold on the sphere and the map is one-to-one, so a fitted lattice has no fold
 in the map's sense; but a big lattice triangle whose corners land on different sides of a horn tip, an
 ear rim or a crease can still face away from the surface it stands for (its normal against the
 source's at the closest point of its centre: the fit report's "flipped" count). The equalisation
-packs points closer there (curvature weight), yet not always enough.
+packs points closer there (curvature weight), yet not always enough. And where the map is sheared
+(density equalisation is not conformal), triangles get a minimum angle under the report's 2 degrees.
 
-:func:`repair_flips` moves only the corners of such triangles, and only on the sphere: 16 candidate
+:func:`repair_flips` moves only corners of such triangles, and only on the sphere: 16 candidate
 directions around each corner (rings of a fifth and two fifths of the local grid spacing, and the mean
-of its grid neighbours; once those stop lowering the flipped count, rings of 0.7 and 1 spacing) are
-placed on the source through the map, and a corner takes the candidate that leaves the fewest of its
-own triangles flipped, then the fewest with a minimum angle below 2 degrees, then the smallest sum of
+of its grid neighbours; once those stop lowering the count, rings of 0.7 and 1 spacing) are placed on
+the source through the map, and a corner takes the candidate that leaves the fewest of its own
+triangles flipped, then the fewest with a minimum angle below 2 degrees, then the smallest sum of
 shortfall and move: each triangle's cosine with the source below 0.3 counts in proportion, so a
 triangle that no single move unflips is turned nearer to the surface pass after pass, until a move
-unflips it (LeePerrySmith's and spot's last flipped triangle, most of blub's: 1, 1, 9 -> 0, 0, 2;
-Triceratops 102 -> 58). A candidate's triangle counts as flipped if its normal is against
-the source's face normal at the closest point of its centre, against the other face where that point
-lies on an edge, or against the source's smooth normal there: a strict test, with no jump where two
-faces are equally close, so that a rotated copy of the source takes the same moves. Moves that would
-fold the grid on the sphere are not candidates, and in one pass no two neighbours move, so every pass
-is a valid lattice. Every point stays exactly on the source (it is placed through the map), so
-attributes follow by the fit's rules.
+unflips it. The first passes take the corners of flipped triangles (LeePerrySmith 1, spot 1, blub 9
+-> 0, 0, 2 with the shortfall term; Triceratops 102 -> 58), the next ones those of thin triangles too
+(blub's triangles under 2 degrees 340 -> 138, Triceratops' 448 -> 208; what is left is mostly in the
+two pole fans, where each ring point shares two of the fan's 2.8-degree angles and only a twist of the
+whole cap would even them out).
+
+A candidate's triangle counts as flipped if its normal is against the source's face normal at the
+closest point of its centre, against the other face where that point lies on an edge, or against the
+source's smooth normal there: a strict test, with no jump where two faces are equally close, so that a
+rotated copy of the source takes the same moves (tested where the triangle is flipped now or its normal
+is not clearly with the source faces its corners lie on). Moves that would fold the grid on the sphere
+are not candidates, and in one pass no two neighbours move, so every pass is a valid lattice; a corner
+is scored again only once it or a neighbour has moved. Every point stays exactly on the source (it is
+placed through the map), so attributes follow by the fit's rules.
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ DIRECTIONS = 16
 #: a lattice triangle's minimum angle below this counts against a candidate (the report's 2-degree rule)
 MIN_ANGLE_DEG = 2.0
 #: faces whose normal has a cosine below this with a corner's source face get the exact flip test
+#: (the others the nearest sites' triangles only)
 SUSPECT_COS = 0.9
 #: a triangle's cosine (its normal against the source's, the smaller of the two tests) below this
 #: counts against a candidate in proportion, so a corner can move a flipped triangle toward unflipping
@@ -64,19 +72,20 @@ def _normals(t: np.ndarray) -> np.ndarray:
 def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, which: np.ndarray, closest,
              source_normals: np.ndarray) -> np.ndarray:
     """The report's test on the faces ``which``: a normal against the source's at the closest point of
-    the face's centre. Only faces whose normal is not clearly with the source faces their corners lie
-    on (cosine below ``SUSPECT_COS`` for one of them) get the closest-point query."""
+    the face's centre. Faces whose normal is clearly with the source faces their corners lie on
+    (cosine at least ``SUSPECT_COS`` for all of them) get the nearest sites' triangles only (cheap where
+    the source's triangles are large); the others the exact query."""
     nrm = _normals(points[faces[which]])
+    centre = points[faces[which]].mean(axis=1)
     agree = np.einsum("kd,kjd->kj", nrm, source_normals[source_face[faces[which]]]).min(axis=1)
-    out = np.zeros(len(which), dtype=bool)
+    face = closest.query(centre, k=4, exact=False).face
     suspect = np.flatnonzero(agree < SUSPECT_COS)
     if len(suspect):
-        c = closest.query(points[faces[which[suspect]]].mean(axis=1))
-        out[suspect] = np.einsum("ij,ij->i", nrm[suspect], source_normals[c.face]) < 0
-    return out
+        face[suspect] = closest.query(centre[suspect]).face
+    return np.einsum("ij,ij->i", nrm, source_normals[face]) < 0
 
 
-def _score(verts, q, pos, faces, incidence, adj, place, closest, normals, rings):
+def _score(verts, q, pos, sface, flipped, faces, incidence, adj, place, closest, normals, rings):
     """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
     (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""
     source_normals, smooth_normals, smooth_faces, across = normals
@@ -108,22 +117,32 @@ def _score(verts, q, pos, faces, incidence, adj, place, closest, normals, rings)
     rows, cols = np.nonzero(corner)
     t3[:, rows, cols] = np.swapaxes(cpos[slot[rows]], 0, 1)
     ts[:, rows, cols] = np.swapaxes(cands[slot[rows]], 0, 1)
+    cf = np.broadcast_to(sface[tri], (nc,) + tri.shape).copy()      # the corners' source faces
+    cf[:, rows, cols] = np.swapaxes(cface.reshape(nv, nc)[slot[rows]], 0, 1)
     corners = np.arange(t3.size // 3).reshape(-1, 3)       # the candidate triangles, flat
     fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
-    # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
-    cc = closest.query(t3.mean(axis=2).reshape(-1, 3), k=6, exact=False)
-    # the strict test of the module doc
-    smooth = np.einsum("kj,kjd->kd", cc.bary, smooth_normals[smooth_faces[cc.face]])
     nrm = _normals(t3).reshape(-1, 3)
-    low = np.argmin(cc.bary, axis=1)
-    other = across[cc.face, (low + 1) % 3]             # the face across the edge opposite that corner
-    on_edge = (cc.bary[np.arange(len(low)), low] <= 1e-6) & (other >= 0)
-    flip = ((np.einsum("ij,ij->i", nrm, smooth) < 0)
-            | (np.einsum("ij,ij->i", nrm, source_normals[cc.face]) < 0)
-            | (on_edge & (np.einsum("ij,ij->i", nrm, source_normals[np.maximum(other, 0)]) < 0))).reshape(nc, -1)
+    # only triangles flipped now or not clearly with the source faces their corners lie on are tested
+    cos = np.einsum("kd,kjd->kj", nrm, source_normals[cf.reshape(-1, 3)]).min(axis=1)
+    flip = np.zeros(len(nrm), dtype=bool)
+    sus = np.flatnonzero((cos < SUSPECT_COS) | np.broadcast_to(flipped[sub.indices], (nc, len(tri))).ravel())
+    if len(sus):
+        # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
+        cc = closest.query(t3.reshape(-1, 3, 3)[sus].mean(axis=1), k=6, exact=False)
+        # the strict test of the module doc
+        smooth = np.einsum("kj,kjd->kd", cc.bary, smooth_normals[smooth_faces[cc.face]])
+        ns = nrm[sus]
+        low = np.argmin(cc.bary, axis=1)
+        other = across[cc.face, (low + 1) % 3]             # the face across the edge opposite that corner
+        on_edge = (cc.bary[np.arange(len(low)), low] <= 1e-6) & (other >= 0)
+        flip[sus] = ((np.einsum("ij,ij->i", ns, smooth) < 0)
+                     | (np.einsum("ij,ij->i", ns, source_normals[cc.face]) < 0)
+                     | (on_edge & (np.einsum("ij,ij->i", ns, source_normals[np.maximum(other, 0)]) < 0)))
+        cos[sus] = np.minimum(
+            np.einsum("ij,ij->i", ns, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
+            np.einsum("ij,ij->i", ns, source_normals[cc.face]))
+    flip = flip.reshape(nc, -1)
     thin = (triangle_angles(t3.reshape(-1, 3), corners).min(axis=1) < MIN_ANGLE_DEG).reshape(nc, -1)
-    cos = np.minimum(np.einsum("ij,ij->i", nrm, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
-                     np.einsum("ij,ij->i", nrm, source_normals[cc.face]))
     deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
     per = lambda x: np.stack([np.bincount(slot, weights=x[c].astype(np.float64), minlength=nv)
                               for c in range(nc)], axis=1)          # (v, c)
@@ -161,51 +180,64 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     adj = ((adj + adj.T) > 0).tocsr()
     moved = np.zeros(n, dtype=bool)
-    rings = RINGS
-    best_count, stale = int(flipped.sum()), 0
-    p = 0
-    for p in range(1, passes + 1):
-        if not flipped.any():
-            break
-        verts = np.unique(faces[flipped].ravel())
-        verts = verts[movable[verts]]
-        if not len(verts):
-            break
-        # scored in chunks: the closest-point queries of all candidates at once can be large
-        parts = [_score(verts[c:c + CHUNK], q, pos, faces, incidence, adj, place, closest, normals, rings)
-                 for c in range(0, len(verts), CHUNK)]
-        cands = np.concatenate([x[0] for x in parts])
-        cpos = np.concatenate([x[1][0] for x in parts])
-        cface = np.concatenate([x[1][1] for x in parts])
-        cbary = np.concatenate([x[1][2] for x in parts])
-        score = np.concatenate([x[2] for x in parts])
-        nv, nc = score.shape
-        best = np.argmin(score, axis=1)
-        gain = score[np.arange(nv), 0] - score[np.arange(nv), best]
-        taken = np.zeros(n, dtype=bool)
-        blocked = np.zeros(n, dtype=bool)
-        for i in np.argsort(-np.round(gain, 6), kind="stable"):
-            v = verts[i]
-            if best[i] == 0 or gain[i] < MIN_GAIN or blocked[v]:
-                continue     # only moves that unflip, mend a thin triangle or bring a flipped one nearer
-            taken[v] = True
-            blocked[v] = True
-            blocked[adj[v].indices] = True
-            q[v] = cands[i, best[i]]
-            pick = i * nc + best[i]
-            pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
-        if taken.any():
-            moved |= taken
-            near = np.unique(incidence[np.flatnonzero(taken)].indices)
-            flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
-        count = int(flipped.sum())
-        if count < best_count:
-            best_count, stale = count, 0
-        else:
-            stale += 1
-        if not taken.any() or stale >= STALE:
-            if rings is WIDE_RINGS:
-                break
-            rings, stale = WIDE_RINGS, 0    # the near rings are spent: the wide ones for what is left
+    thin = triangle_angles(pos, faces).min(axis=1) < MIN_ANGLE_DEG
+
+    def run(bad, count, passes):
+        """Passes over the corners of the faces ``bad()`` until ``count()`` stalls; returns the passes."""
+        rings, best_count, stale = RINGS, count(), 0
+        settled = np.zeros(n, dtype=bool)    # scored with its neighbours where they are now: no move
+        p = 0
+        for p in range(1, passes + 1):
+            verts = np.unique(faces[bad()].ravel())
+            verts = verts[movable[verts] & ~settled[verts]]
+            # scored in chunks: the closest-point queries of all candidates at once can be large
+            taken = np.zeros(n, dtype=bool)
+            if len(verts):
+                parts = [_score(verts[c:c + CHUNK], q, pos, sface, flipped, faces, incidence, adj, place, closest, normals, rings)
+                         for c in range(0, len(verts), CHUNK)]
+                cands = np.concatenate([x[0] for x in parts])
+                cpos = np.concatenate([x[1][0] for x in parts])
+                cface = np.concatenate([x[1][1] for x in parts])
+                cbary = np.concatenate([x[1][2] for x in parts])
+                score = np.concatenate([x[2] for x in parts])
+                nv, nc = score.shape
+                best = np.argmin(score, axis=1)
+                gain = score[np.arange(nv), 0] - score[np.arange(nv), best]
+                settled[verts[(best == 0) | (gain < MIN_GAIN)]] = True
+            blocked = np.zeros(n, dtype=bool)
+            for i in np.argsort(-np.round(gain, 6), kind="stable") if len(verts) else ():
+                v = verts[i]
+                if best[i] == 0 or gain[i] < MIN_GAIN or blocked[v]:
+                    continue     # only moves that unflip, mend a thin triangle or bring a flipped one nearer
+                taken[v] = True
+                blocked[v] = True
+                blocked[adj[v].indices] = True
+                q[v] = cands[i, best[i]]
+                pick = i * nc + best[i]
+                pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
+            if taken.any():
+                moved[taken] = True
+                settled[taken] = False
+                settled[adj[np.flatnonzero(taken)].indices] = False
+                near = np.unique(incidence[np.flatnonzero(taken)].indices)
+                flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+                thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
+            c = count()
+            if c < best_count:
+                best_count, stale = c, 0
+            else:
+                stale += 1
+            if not taken.any() or stale >= STALE:
+                if rings is WIDE_RINGS:
+                    break
+                rings, stale = WIDE_RINGS, 0    # the near rings are spent: the wide ones for what is left
+                settled[:] = False
+        return p
+
+    thin_before = int(thin.sum())
+    p = run(lambda: flipped, lambda: int(flipped.sum()), passes) if flipped.any() else 0
+    # then the thin triangles (and any flipped one a move leaves): a flip weighs more than any thin one
+    p2 = run(lambda: flipped | thin, lambda: len(faces) * int(flipped.sum()) + int(thin.sum()), passes)
     return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
-                                 "moved": int(moved.sum()), "passes": p}
+                                 "thin_before": thin_before, "thin_after": int(thin.sum()),
+                                 "moved": int(moved.sum()), "passes": p, "thin_passes": p2}
