@@ -165,7 +165,8 @@ def summary(report: dict) -> str:
         if (r.get("relax") or {}).get("kept"):
             notes.append("lattice relaxed on the model")
         if r.get("flip_repair"):
-            notes.append(f"flipped {r['flip_repair']['flipped_before']} -> {r['flip_repair']['flipped_after']} "
-                         f"by flip repair")
+            m = r["flip_repair"]
+            notes.append(f"flip repair: flipped {m['flipped_before']} -> {m['flipped_after']}"
+                         + (f", under 2 deg {m['thin_before']} -> {m['thin_after']}" if "thin_before" in m else ""))
         lines.insert(2, "  refined: " + "; ".join([r["method"]] + notes))
     return "\n".join(lines)

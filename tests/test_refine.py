@@ -150,8 +150,8 @@ def test_what_one_lattice_cannot_cover_is_a_warning_with_the_uncovered_share(tmp
 
 def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     """spot's horns and ears leave lattice triangles facing away from the surface after the map (28 at
-    64x128); the repair moves their corners on the sphere and leaves at most a tenth of them, and every
-    point stays on the source."""
+    64x128); the repair moves their corners on the sphere and leaves at most a tenth of them, then at
+    most half of the triangles under 2 degrees (120), and every point stays on the source."""
     mesh = load_mesh(assets / "keenan_crane/spot/spot_triangulated.obj")
     res = fit(mesh, FitSettings(refine=True))
     mend = res.stats.refine["flip_repair"]
@@ -159,6 +159,8 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     rep = fit_report(mesh, res.lattice, res.stats)
     assert 10 * rep["quality"]["flipped"] <= mend["flipped_before"], (rep["quality"]["flipped"], mend)
     assert mend["flipped_after"] <= rep["quality"]["flipped"] + 1
+    assert mend["thin_before"] >= 50 and 2 * mend["thin_after"] <= mend["thin_before"], mend
+    assert rep["quality"]["share_min_angle_ge_2deg"] >= 0.99
     d = ClosestPointIndex(mesh.vertices, mesh.faces).query(res.lattice.positions).distance
     assert d.max() < 1e-9 * mesh.diagonal
     # the repair is not paid for in distance: the issue's star-tier Chamfer and Hausdorff still hold
