@@ -21,8 +21,10 @@ lattice through a **map from the sphere onto the source** whenever the source al
   source uncovered (its density equalisation stalls on the tiny faces of a squeezed flipper or foot),
   and the envelope refinement would cover more, the lattice is evened out on the source through the
   map (:mod:`morph.lattice_relax`), and kept if that cuts the uncovered share by a fifth or more. It
-  moves the lattice off the layout the models share, so it is the last resort before the envelope. Lattice triangles still left facing away from the surface
-  (across a horn tip or a crease) have their corners moved on the sphere (:mod:`morph.flip_repair`).
+  moves the lattice off the layout the models share, so it is the last resort before the envelope.
+  Lattice triangles still left facing away from the surface (across a horn tip or a crease), then
+  those left thin (a minimum angle under 2 degrees, where the equalised map shears), have their
+  corners moved on the sphere (:mod:`morph.flip_repair`); not where the envelope's lattice is kept.
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
 * **anything else** (several bodies, holes, handles, non-manifold edges): the envelope refinement of
