@@ -85,6 +85,12 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     return np.einsum("ij,ij->i", nrm, source_normals[face]) < 0
 
 
+def flipped_faces(placed: tuple, faces: np.ndarray, closest, mesh) -> np.ndarray:
+    """The faces of a lattice placed on the source ``mesh`` (``placed``: positions, source face,
+    barycentrics) that the repair counts as flipped (the report's test)."""
+    return _flipped(placed[0], placed[1], faces, np.arange(len(faces)), closest, mesh.face_normals())
+
+
 def _score(verts, q, pos, sface, flipped, faces, incidence, adj, place, closest, normals, rings):
     """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
     (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""

@@ -12,7 +12,9 @@ are averaged with the grid neighbours' so that neighbours move together and tria
 Every point is placed through the map again, so it stays exactly on the source; a point whose move
 would fold the grid on the sphere, or leave one of its triangles with an angle under 2 degrees that had
 none, stays where it was. The step depends only on ratios of areas and on the grid, so it turns and
-scales with the source.
+scales with the source. The refinement also runs it on a small region: the few rings around the
+triangles the flip repair leaves flipped (:func:`morph.refine._repair`); only moving points are placed
+again.
 """
 
 from __future__ import annotations
@@ -74,9 +76,13 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
             move[~movable] = 0
             move = 0.5 * move + 0.5 * (adj @ move)
         move[~movable] = 0
-        trial = normalise(q + move)
-        new = tuple(x.copy() for x in place(trial))
         changed = np.flatnonzero(np.any(move != 0, axis=1))
+        trial = q.copy()            # only the points that move are placed again
+        trial[changed] = normalise(q[changed] + move[changed])
+        new = tuple(x.copy() for x in placed)
+        if len(changed):
+            for a, b in zip(new, place(trial[changed])):
+                a[changed] = b
         free = np.zeros(n, dtype=bool)
         free[changed] = True
         before = thin.copy()

@@ -25,6 +25,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
   Lattice triangles still left facing away from the surface (across a horn tip or a crease), then
   those left thin (a minimum angle under 2 degrees, where the equalised map shears), have their
   corners moved on the sphere (:mod:`morph.flip_repair`); not where the envelope's lattice is kept.
+  Where a few flipped ones are left, the lattice is relaxed within a few rings of them and repaired
+  again (:func:`_repair`).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
 * **anything else** (several bodies, holes, handles, non-manifold edges): the envelope refinement of
@@ -44,7 +46,7 @@ from .attributes import attributes_at
 from .closest import ClosestPointIndex
 from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
-from .flip_repair import repair_flips
+from .flip_repair import flipped_faces, repair_flips
 from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
 from .sphere_embed import progressive_embedding
@@ -248,10 +250,12 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     relax = None
     envelope_wins = lambda share: envelope_share is not None and envelope_share() < share   # noqa: E731
+    # the wanted density of lattice points per source face (the map's curvature weight over its area)
+    gain = np.ones(len(mesh.faces))
+    gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
+    gain_at = gain.__getitem__
     if share > MAX_UNCOVERED and (envelope_share is None or envelope_wins(share)):   # flippers, feet
-        gain = np.ones(len(mesh.faces))
-        gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
-        q2, placed2, relax = relax_density(q, placed, lattice.faces, place, lambda pl: gain[pl[1]], ~keep,
+        q2, placed2, relax = relax_density(q, placed, lattice.faces, place, lambda pl: gain_at(pl[1]), ~keep,
                                            unit_points(lattice.rows, lattice.cols))
         share2 = uncovered_share(mesh, lattice.replace(positions=placed2[0]))
         relax.update(uncovered_check=[share, share2], kept=bool(share2 < RELAX_KEEP * share))
@@ -261,7 +265,8 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     if share > MAX_UNCOVERED and envelope_wins(share):    # the envelope's lattice is kept
         (positions, face, bary), mend = (x.copy() for x in placed), None
     else:
-        (positions, face, bary), mend = repair_flips(q.copy(), placed, lattice.faces, place, closest, mesh, ~keep)
+        (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep,
+                                                lambda pl: gain_at(pl[1]))
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
@@ -276,6 +281,47 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
                  "repairs": list(sm.notes), "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
+
+
+#: where the flip repair leaves flipped triangles, the lattice is relaxed within this many grid rings of
+#: them, and repaired again (kept if fewer are left) ...
+LOCAL_RELAX_RINGS = 8
+#: ... unless that region holds more than this share of the lattice's points: relaxing that much of it
+#: would move the layout the models share (the triceratops' legs: 42%)
+LOCAL_RELAX_MAX_SHARE = 0.1
+#: relaxation steps of that local relaxation
+LOCAL_RELAX_ITERATIONS = 10
+
+
+def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density) -> tuple[tuple, dict]:
+    """The flip repair (:mod:`morph.flip_repair`) of the lattice at directions ``q`` (placed: ``placed``);
+    where it leaves a few flipped triangles, the lattice relaxed around them (``LOCAL_RELAX_*``,
+    :mod:`morph.lattice_relax` with ``density``) and repaired again, kept if fewer are left (blub's two
+    on its tail, where the map left triangles of 7% of the diagonal: 2 -> 0). Returns the placement and
+    the repair's stats, with ``"local_relax"``: what the local step did (None where none was left)."""
+    faces = lattice.faces
+    qr = q.copy()
+    out, mend = repair_flips(qr, placed, faces, place, closest, mesh, movable)
+    mend["local_relax"] = None
+    if not mend["flipped_after"]:
+        return out, mend
+    region = np.zeros(len(q), dtype=bool)
+    region[faces[flipped_faces(out, faces, closest, mesh)].ravel()] = True
+    adj = spherical.adjacency(faces, len(q))
+    for _ in range(LOCAL_RELAX_RINGS):
+        region |= (adj @ region.astype(np.float64)) > 0
+    share = float(region.mean())
+    mend["local_relax"] = {"points_share": share, "kept": False}
+    if share > LOCAL_RELAX_MAX_SHARE:
+        return out, mend
+    q2, placed2, _ = relax_density(qr, out, faces, place, density, region & movable,
+                                   unit_points(lattice.rows, lattice.cols), iterations=LOCAL_RELAX_ITERATIONS)
+    out2, mend2 = repair_flips(q2, placed2, faces, place, closest, mesh, movable)
+    if mend2["flipped_after"] >= mend["flipped_after"]:
+        return out, mend
+    mend2["local_relax"] = {"points_share": share, "kept": True, "flipped_before": mend["flipped_after"]}
+    mend2["flipped_before"], mend2["thin_before"] = mend["flipped_before"], mend["thin_before"]
+    return out2, mend2
 
 
 def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:

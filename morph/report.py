@@ -166,7 +166,9 @@ def summary(report: dict) -> str:
             notes.append("lattice relaxed on the model")
         if r.get("flip_repair"):
             m = r["flip_repair"]
+            local = m.get("local_relax") or {}
             notes.append(f"flip repair: flipped {m['flipped_before']} -> {m['flipped_after']}"
+                         + (f" (relaxed around the last {local['flipped_before']})" if local.get("kept") else "")
                          + (f", under 2 deg {m['thin_before']} -> {m['thin_after']}" if "thin_before" in m else ""))
         lines.insert(2, "  refined: " + "; ".join([r["method"]] + notes))
     return "\n".join(lines)
