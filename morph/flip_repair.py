@@ -74,14 +74,15 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     """The report's test on the faces ``which``: a normal against the source's at the closest point of
     the face's centre. Faces whose normal is clearly with the source faces their corners lie on
     (cosine at least ``SUSPECT_COS`` for all of them) get the nearest sites' triangles only (cheap where
-    the source's triangles are large); the others the exact query."""
+    the source's triangles are large), and the exact query only where those say flipped; the others
+    the exact query."""
     nrm = _normals(points[faces[which]])
     centre = points[faces[which]].mean(axis=1)
     agree = np.einsum("kd,kjd->kj", nrm, source_normals[source_face[faces[which]]]).min(axis=1)
     face = closest.query(centre, k=4, exact=False).face
-    suspect = np.flatnonzero(agree < SUSPECT_COS)
-    if len(suspect):
-        face[suspect] = closest.query(centre[suspect]).face
+    exact = np.flatnonzero((agree < SUSPECT_COS) | (np.einsum("ij,ij->i", nrm, source_normals[face]) < 0))
+    if len(exact):
+        face[exact] = closest.query(centre[exact]).face
     return np.einsum("ij,ij->i", nrm, source_normals[face]) < 0
 
 
