@@ -253,9 +253,9 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     # the wanted density of lattice points per source face (the map's curvature weight over its area)
     gain = np.ones(len(mesh.faces))
     gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
-    gain_at = gain.__getitem__
+    density = lambda pl: gain[pl[1]]   # noqa: E731  (of placed lattice points)
     if share > MAX_UNCOVERED and (envelope_share is None or envelope_wins(share)):   # flippers, feet
-        q2, placed2, relax = relax_density(q, placed, lattice.faces, place, lambda pl: gain_at(pl[1]), ~keep,
+        q2, placed2, relax = relax_density(q, placed, lattice.faces, place, density, ~keep,
                                            unit_points(lattice.rows, lattice.cols))
         share2 = uncovered_share(mesh, lattice.replace(positions=placed2[0]))
         relax.update(uncovered_check=[share, share2], kept=bool(share2 < RELAX_KEEP * share))
@@ -265,8 +265,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     if share > MAX_UNCOVERED and envelope_wins(share):    # the envelope's lattice is kept
         (positions, face, bary), mend = (x.copy() for x in placed), None
     else:
-        (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep,
-                                                lambda pl: gain_at(pl[1]))
+        (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
