@@ -166,7 +166,9 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     ``place(q)``, where ``place(q) -> (positions, face, bary)`` puts directions on the source ``mesh``
     (``closest`` is its closest-point index);
     ``movable``: points that may move (not pins); ``q`` is moved in place. Returns ``place`` of the new
-    directions and ``{"flipped_before", "flipped_after", "moved", "passes"}`` (flipped by the report's test)."""
+    directions and ``{"flipped_before", "flipped_after", "thin_before", "thin_after", "moved", "passes",
+    "thin_passes"}`` (flipped by the report's test; thin: a minimum angle under ``MIN_ANGLE_DEG``; the
+    passes of the flipped-only and of the flipped-and-thin rounds)."""
     from scipy.sparse import coo_matrix
 
     from .lattice import face_incidence, vertex_normals
@@ -199,6 +201,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
             verts = verts[movable[verts] & ~settled[verts]]
             # scored in chunks: the closest-point queries of all candidates at once can be large
             taken = np.zeros(n, dtype=bool)
+            blocked = np.zeros(n, dtype=bool)
             if len(verts):
                 parts = [_score(verts[c:c + CHUNK], q, pos, sface, flipped, faces, incidence, adj, place, closest, normals, rings)
                          for c in range(0, len(verts), CHUNK)]
@@ -211,17 +214,16 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 best = np.argmin(score, axis=1)
                 gain = score[np.arange(nv), 0] - score[np.arange(nv), best]
                 settled[verts[(best == 0) | (gain < MIN_GAIN)]] = True
-            blocked = np.zeros(n, dtype=bool)
-            for i in np.argsort(-np.round(gain, 6), kind="stable") if len(verts) else ():
-                v = verts[i]
-                if best[i] == 0 or gain[i] < MIN_GAIN or blocked[v]:
-                    continue     # only moves that unflip, mend a thin triangle or bring a flipped one nearer
-                taken[v] = True
-                blocked[v] = True
-                blocked[adj[v].indices] = True
-                q[v] = cands[i, best[i]]
-                pick = i * nc + best[i]
-                pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
+                for i in np.argsort(-np.round(gain, 6), kind="stable"):
+                    v = verts[i]
+                    if best[i] == 0 or gain[i] < MIN_GAIN or blocked[v]:
+                        continue     # only moves that unflip, mend a thin triangle or bring a flipped one nearer
+                    taken[v] = True
+                    blocked[v] = True
+                    blocked[adj[v].indices] = True
+                    q[v] = cands[i, best[i]]
+                    pick = i * nc + best[i]
+                    pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
             if taken.any():
                 moved[taken] = True
                 settled[taken] = False
