@@ -28,6 +28,17 @@ is not clearly with the source faces its corners lie on). Moves that would fold 
 are not candidates, and in one pass no two neighbours move, so every pass is a valid lattice; a corner
 is scored again only once it or a neighbour has moved. Every point stays exactly on the source (it is
 placed through the map), so attributes follow by the fit's rules.
+
+``repair_flips(..., align=True)``, run last (:func:`morph.refine._repair`), is the **alignment round**:
+the corners of triangles turned more than 30 degrees from every one of their corners' source faces
+(``ALIGN_COS``; spot's fans across its neck, the leg joins and the horns) take, among 8 directions a
+third of a grid spacing away, the move that lowers that shortfall and the distance of the triangles' centres from
+their corners' source planes (``SAG_WEIGHT``), scored without closest-point queries (a triangle risks a
+flip where its normal is against one of its corners' normals). The flat face normals, and the best of the
+three, are what make it leave alone a triangle across a sharp crease (the Vase's octagon edges), which
+no move can straighten. Every triangle it moved is then checked by the report's own tests: a move is
+undone where it left a triangle flipped or thin that was not, or its centre farther than 0.5% of the
+diagonal from the source where it was nearer (LeePerrySmith's Hausdorff otherwise 1.3 -> 2.5%).
 """
 
 from __future__ import annotations
@@ -59,6 +70,19 @@ DEFICIT_WEIGHT = 30.0
 MIN_GAIN = 0.5
 #: passes without fewer flipped triangles before the wide rings are tried, or the repair stops
 STALE = 3
+#: the alignment round takes the corners of triangles whose normal has a cosine below this with their
+#: corners' mean smooth normal (30 degrees off) ...
+ALIGN_COS = 0.87
+#: ... and weighs their shortfall so, against a move's length in grid spacings
+ALIGN_WEIGHT = 30.0
+#: ... and a candidate triangle's centre's distance from its corners' source planes, per % of the diagonal
+SAG_WEIGHT = 100.0
+#: the alignment round may not leave a triangle's centre farther than this from the source (% of the
+#: diagonal) where it was nearer
+FAR_PCT = 0.5
+#: the alignment round's candidates: 8 directions on one ring (in grid spacings), and the neighbours' mean
+ALIGN_RINGS = (0.3,)
+ALIGN_DIRECTIONS = 8
 #: corners scored at once (bounds the memory of the closest-point queries)
 CHUNK = 256
 
@@ -86,53 +110,83 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     return np.einsum("ij,ij->i", nrm, source_normals[face]) < 0
 
 
+def _flipped_exact(points, faces, which, closest, source_normals) -> tuple[np.ndarray, np.ndarray]:
+    """The report's test itself on the faces ``which``: a normal against the source's face normal at
+    the closest point of the face's centre (exact query); and the centre's distance from the source."""
+    t = points[faces[which]]
+    c = closest.query(t.mean(axis=1))
+    return np.einsum("ij,ij->i", _normals(t), source_normals[c.face]) < 0, c.distance
+
+
 def flipped_faces(placed: tuple, faces: np.ndarray, closest, mesh) -> np.ndarray:
     """The faces of a lattice placed on the source ``mesh`` (``placed``: positions, source face,
     barycentrics) that the repair counts as flipped (the report's test)."""
     return _flipped(placed[0], placed[1], faces, np.arange(len(faces)), closest, mesh.face_normals())
 
 
-def _score(verts, q, pos, sface, flipped, faces, incidence, adj, place, closest, normals, rings):
-    """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
-    (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""
-    source_normals, smooth_normals, smooth_faces, across = normals
-    # candidates: no move, the grid neighbours' mean, and rings in the tangent plane
+def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings, directions=None):
+    """Candidates ``(v, c, 3)`` on the sphere for the corners ``verts`` (no move, the grid neighbours'
+    mean, rings in the tangent plane), their placement, each corner's move in grid spacings ``(v, c)``,
+    and their incident triangles with the corner moved to each candidate: ``slot (pairs,)`` (which
+    corner), the triangles ``tri (pairs, 3)``, and per candidate ``(c, pairs, 3, ...)`` the corners'
+    positions, directions, source faces and barycentrics."""
     nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
-    spacing = np.array([np.linalg.norm(q[adj[v].indices] - q[v], axis=1).mean() for v in verts])
+    count = adj.indptr[verts + 1] - adj.indptr[verts]
+    owner = np.repeat(np.arange(len(verts)), count)
+    nbrs = adj.indices[np.repeat(adj.indptr[verts], count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)]
+    spacing = np.bincount(owner, weights=np.linalg.norm(q[nbrs] - q[verts[owner]], axis=1),
+                          minlength=len(verts)) / np.maximum(count, 1)
     # the tangent frame from the grid (toward the first neighbour): turns with the source
     first = q[adj.indices[adj.indptr[verts]]] - q[verts]
     t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
     t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
     t2 = np.cross(q[verts], t1)
     cands = [q[verts], nb_mean]
+    directions = directions or DIRECTIONS
     for r in rings:
-        for k in range(DIRECTIONS):
-            a = 2 * np.pi * k / DIRECTIONS
+        for k in range(directions):
+            a = 2 * np.pi * k / directions
             cands.append(q[verts] + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
     cands = np.stack(cands, axis=1)                                   # (v, c, 3)
     cands /= np.linalg.norm(cands, axis=2, keepdims=True)
     nv, nc = cands.shape[:2]
     cpos, cface, cbary = place(cands.reshape(-1, 3))
-    cpos = cpos.reshape(nv, nc, 3)
     # every (corner, incident triangle) pair, with the corner moved to each candidate
     sub = incidence[verts]
     slot = np.repeat(np.arange(nv), np.diff(sub.indptr))              # (pairs,)
     tri = faces[sub.indices]                                          # (pairs, 3)
-    corner = tri == verts[slot][:, None]
-    t3 = np.broadcast_to(pos[tri], (nc,) + tri.shape + (3,)).copy()   # (c, pairs, 3, 3)
-    ts = np.broadcast_to(q[tri], (nc,) + tri.shape + (3,)).copy()
-    rows, cols = np.nonzero(corner)
-    t3[:, rows, cols] = np.swapaxes(cpos[slot[rows]], 0, 1)
-    ts[:, rows, cols] = np.swapaxes(cands[slot[rows]], 0, 1)
-    cf = np.broadcast_to(sface[tri], (nc,) + tri.shape).copy()      # the corners' source faces
-    cf[:, rows, cols] = np.swapaxes(cface.reshape(nv, nc)[slot[rows]], 0, 1)
+    rows, cols = np.nonzero(tri == verts[slot][:, None])
+
+    def moved(current, candidate):
+        out = np.broadcast_to(current[tri], (nc,) + tri.shape + current.shape[1:]).copy()
+        out[:, rows, cols] = np.swapaxes(candidate.reshape((nv, nc) + current.shape[1:])[slot[rows]], 0, 1)
+        return out
+
+    move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]
+    return (cands, (cpos.reshape(nv, nc, 3), cface, cbary), move, slot, sub.indices,
+            moved(pos, cpos), moved(q, cands), moved(sface, cface), moved(sbary, cbary))
+
+
+def _per(slot, nv, x):
+    """Sums ``(v, c)`` over each corner's triangles of the per-candidate-triangle values ``x (c, pairs)``."""
+    return np.stack([np.bincount(slot, weights=x[c].astype(np.float64), minlength=nv)
+                     for c in range(len(x))], axis=1)
+
+
+def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings):
+    """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
+    (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""
+    source_normals, smooth_normals, smooth_faces, across = normals[:4]
+    cands, placed, move, slot, tri_index, t3, ts, cf, _ = _candidates(
+        verts, q, pos, sface, sbary, faces, incidence, adj, place, rings)
+    nv, nc = move.shape
     corners = np.arange(t3.size // 3).reshape(-1, 3)       # the candidate triangles, flat
     fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
     nrm = _normals(t3).reshape(-1, 3)
     # only triangles flipped now or not clearly with the source faces their corners lie on are tested
     cos = np.einsum("kd,kjd->kj", nrm, source_normals[cf.reshape(-1, 3)]).min(axis=1)
     flip = np.zeros(len(nrm), dtype=bool)
-    sus = np.flatnonzero((cos < SUSPECT_COS) | np.broadcast_to(flipped[sub.indices], (nc, len(tri))).ravel())
+    sus = np.flatnonzero((cos < SUSPECT_COS) | np.broadcast_to(flipped[tri_index], (nc, len(tri_index))).ravel())
     if len(sus):
         # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
         cc = closest.query(t3.reshape(-1, 3, 3)[sus].mean(axis=1), k=6, exact=False)
@@ -145,30 +199,67 @@ def _score(verts, q, pos, sface, flipped, faces, incidence, adj, place, closest,
         flip[sus] = ((np.einsum("ij,ij->i", ns, smooth) < 0)
                      | (np.einsum("ij,ij->i", ns, source_normals[cc.face]) < 0)
                      | (on_edge & (np.einsum("ij,ij->i", ns, source_normals[np.maximum(other, 0)]) < 0)))
+        # the smaller cosine, with the other face too where the closest point is on an edge (no jump there)
+        # where the closest point is on an edge, the face of the two with the lower index (no arbitrary pick)
+        face = np.where(on_edge, np.minimum(cc.face, other), cc.face)
         cos[sus] = np.minimum(
             np.einsum("ij,ij->i", ns, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
-            np.einsum("ij,ij->i", ns, source_normals[cc.face]))
+            np.einsum("ij,ij->i", ns, source_normals[face]))
     flip = flip.reshape(nc, -1)
     thin = (triangle_angles(t3.reshape(-1, 3), corners).min(axis=1) < MIN_ANGLE_DEG).reshape(nc, -1)
     deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
-    per = lambda x: np.stack([np.bincount(slot, weights=x[c].astype(np.float64), minlength=nv)
-                              for c in range(nc)], axis=1)          # (v, c)
-    move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]
+    per = lambda x: _per(slot, nv, x)   # noqa: E731
     # rounded, so that a rotated copy of the source takes the same choices
     score = np.where(per(fold) > 0, np.inf, 1e4 * per(flip) + 1e2 * per(thin)
                      + np.round(DEFICIT_WEIGHT * per(deficit) + move, 6))
-    return cands, (cpos, cface, cbary), score
+    return cands, placed, score
+
+
+def _alignment(pos, sface, source_normals) -> np.ndarray:
+    """Cosine ``(...)`` of the normals of triangles given by their corners' positions ``pos (..., 3, 3)``
+    with the nearest of the normals of the source faces ``sface (..., 3)`` their corners lie on (flat
+    normals, and the best of the three: a triangle across a sharp crease, whose corners lie on both
+    sides, is not counted as turned away)."""
+    return np.einsum("...d,...jd->...j", _normals(pos), source_normals[sface]).max(axis=-1)
+
+
+def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings):
+    """Like :func:`_score`, for the alignment round (module doc), without closest-point queries: a
+    candidate triangle risks a flip where its normal is against one of its corners' source faces; its
+    shortfall is against ``ALIGN_COS`` (:func:`_alignment`); its sag is its centre's distance from the
+    nearest of its corners' source planes."""
+    source_normals, _, _, _, plane_points, pct = normals
+    cands, placed, move, slot, _, t3, ts, cf, _ = _candidates(
+        verts, q, pos, sface, sbary, faces, incidence, adj, place, ALIGN_RINGS, ALIGN_DIRECTIONS)
+    nv, nc = move.shape
+    corners = np.arange(t3.size // 3).reshape(-1, 3)
+    fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
+    face_cos = np.einsum("cpd,cpjd->cpj", _normals(t3), source_normals[cf])
+    risk = face_cos.min(axis=-1) < 0
+    thin = (triangle_angles(t3.reshape(-1, 3), corners).min(axis=1) < MIN_ANGLE_DEG).reshape(nc, -1)
+    # % of the diagonal
+    sag = pct * np.abs(np.einsum("cpjd,cpjd->cpj", t3.mean(axis=2)[:, :, None, :] - plane_points[cf],
+                                 source_normals[cf])).min(axis=-1)
+    per = lambda x: _per(slot, nv, x)   # noqa: E731
+    score = np.where(per(fold) > 0, np.inf, 1e4 * per(risk) + 1e2 * per(thin)
+                     + np.round(ALIGN_WEIGHT * per(np.maximum(0.0, ALIGN_COS - face_cos.max(axis=-1)))
+                                + SAG_WEIGHT * per(sag) + move, 6))
+    return cands, placed, score
 
 
 def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
-                 passes: int = 24) -> tuple[tuple, dict]:
+                 passes: int = 24, align: bool = False, diagonal: float | None = None) -> tuple[tuple, dict]:
     """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere, and ``placed``:
     ``place(q)``, where ``place(q) -> (positions, face, bary)`` puts directions on the source ``mesh``
     (``closest`` is its closest-point index);
     ``movable``: points that may move (not pins); ``q`` is moved in place. Returns ``place`` of the new
     directions and ``{"flipped_before", "flipped_after", "thin_before", "thin_after", "moved", "passes",
     "thin_passes"}`` (flipped by the report's test; thin: a minimum angle under ``MIN_ANGLE_DEG``; the
-    passes of the flipped-only and of the flipped-and-thin rounds)."""
+    passes of the flipped-only and of the flipped-and-thin rounds). ``align=True``: the alignment round
+    only (module doc), ``passes`` of it, returning ``{"misaligned_before", "misaligned_after", "passes",
+    "moved", "reverted"}`` (triangles under ``ALIGN_COS``; points it moved, and moves it undid);
+    ``diagonal``: its unit of length (that of the source's box in the lattice frame, so that a rotated
+    copy takes the same moves; the source's own by default)."""
     from scipy.sparse import coo_matrix
 
     from .lattice import face_incidence, vertex_normals
@@ -179,10 +270,14 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     # the face across each side (side k joins corners k and k+1, the edge opposite corner k+2; -1 where
     # not exactly one)
     across = face_across(smooth_faces)[:, [2, 0, 1]]
-    normals = (source_normals, smooth_normals, smooth_faces, across)
+    diagonal = diagonal or mesh.diagonal
+    normals = (source_normals, smooth_normals, smooth_faces, across, mesh.vertices[mesh.faces[:, 0]],
+               100.0 / diagonal)
     n = len(q)
     pos, sface, sbary = (x.copy() for x in placed)
-    flipped = _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals)
+    # (the alignment round checks the faces it moves exactly, at the end)
+    flipped = (np.zeros(len(faces), dtype=bool) if align else
+               _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals))
     before = int(flipped.sum())
     incidence = face_incidence(faces, n)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
@@ -191,7 +286,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     moved = np.zeros(n, dtype=bool)
     thin = triangle_angles(pos, faces).min(axis=1) < MIN_ANGLE_DEG
 
-    def run(bad, count, passes):
+    def run(bad, count, passes, scorer=_score, wide=True):
         """Passes over the corners of the faces ``bad()`` until ``count()`` stalls; returns the passes."""
         rings, best_count, stale = RINGS, count(), 0
         settled = np.zeros(n, dtype=bool)    # scored with its neighbours where they are now: no move
@@ -203,7 +298,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
             taken = np.zeros(n, dtype=bool)
             blocked = np.zeros(n, dtype=bool)
             if len(verts):
-                parts = [_score(verts[c:c + CHUNK], q, pos, sface, flipped, faces, incidence, adj, place, closest, normals, rings)
+                parts = [scorer(verts[c:c + CHUNK], q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings)
                          for c in range(0, len(verts), CHUNK)]
                 cands = np.concatenate([x[0] for x in parts])
                 cpos = np.concatenate([x[1][0] for x in parts])
@@ -229,24 +324,62 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 settled[taken] = False
                 settled[adj[np.flatnonzero(taken)].indices] = False
                 near = np.unique(incidence[np.flatnonzero(taken)].indices)
-                flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
                 thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
+                if align:    # (flips: checked at the end)
+                    aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
+                else:
+                    flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
             c = count()
             if c < best_count:
                 best_count, stale = c, 0
             else:
                 stale += 1
             if not taken.any() or stale >= STALE:
-                if rings is WIDE_RINGS:
+                if rings is WIDE_RINGS or not wide:
                     break
                 rings, stale = WIDE_RINGS, 0    # the near rings are spent: the wide ones for what is left
                 settled[:] = False
         return p
 
+    aligned = _alignment(pos[faces], sface[faces], source_normals)
     thin_before = int(thin.sum())
-    p = run(lambda: flipped, lambda: int(flipped.sum()), passes) if flipped.any() else 0
-    # then the thin triangles (and any flipped one a move leaves): a flip weighs more than any thin one
-    p2 = run(lambda: flipped | thin, lambda: len(faces) * int(flipped.sum()) + int(thin.sum()), passes)
-    return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
-                                 "thin_before": thin_before, "thin_after": int(thin.sum()),
-                                 "moved": int(moved.sum()), "passes": p, "thin_passes": p2}
+    if not align:
+        p = run(lambda: flipped, lambda: int(flipped.sum()), passes) if flipped.any() else 0
+        # then the thin triangles (and any flipped one a move leaves): a flip weighs more than any thin one
+        p2 = run(lambda: flipped | thin, lambda: len(faces) * int(flipped.sum()) + int(thin.sum()), passes)
+        return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
+                                     "thin_before": thin_before, "thin_after": int(thin.sum()),
+                                     "moved": int(moved.sum()), "passes": p, "thin_passes": p2}
+    # the alignment round: triangles turned away from their corners' faces by more than ALIGN_COS
+    aligned = _alignment(pos[faces], sface[faces], source_normals)
+    misaligned_before = int((aligned < ALIGN_COS).sum())
+    keep = (q.copy(), pos.copy(), sface.copy(), sbary.copy(), flipped.copy(), thin.copy())
+    p3 = run(lambda: aligned < ALIGN_COS,
+             lambda: int(round(1e3 * np.maximum(0.0, ALIGN_COS - aligned).sum())), passes, _align_score, wide=False)
+    # the report's own test on the triangles the round moved: it may not leave one flipped or thin
+    touched = np.unique(incidence[np.flatnonzero(moved)].indices)
+    was, far = _flipped_exact(keep[1], faces, touched, closest, source_normals)
+    was |= keep[4][touched]
+    # nor one farther from the source than it was, beyond the F-score's 0.5% of the diagonal
+    # (with a margin, so that a rotated copy of the source undoes the same moves)
+    far = np.maximum(far, FAR_PCT / 100.0 * diagonal) + 1e-6 * diagonal
+    reverted = 0
+    while len(touched):
+        now, dist = _flipped_exact(pos, faces, touched, closest, source_normals)
+        flipped[touched] |= now
+        new = touched[(flipped[touched] & ~was) | (thin[touched] & ~keep[5][touched]) | (dist > far)]
+        back = np.zeros(n, dtype=bool)
+        back[faces[new].ravel()] = True
+        back &= moved
+        if not back.any():
+            break
+        reverted += int(back.sum())
+        q[back], pos[back], sface[back], sbary[back] = keep[0][back], keep[1][back], keep[2][back], keep[3][back]
+        moved &= ~back
+        near = np.unique(incidence[np.flatnonzero(back)].indices)
+        flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+        thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
+        aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
+    return (pos, sface, sbary), {"misaligned_before": misaligned_before,
+                                 "misaligned_after": int((aligned < ALIGN_COS).sum()), "passes": p3,
+                                 "moved": int(moved.sum()), "reverted": reverted}

@@ -26,7 +26,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
   those left thin (a minimum angle under 2 degrees, where the equalised map shears), have their
   corners moved on the sphere (:mod:`morph.flip_repair`); not where the envelope's lattice is kept.
   Where a few flipped ones are left, the lattice is relaxed within a few rings of them and repaired
-  again (:func:`_repair`).
+  again (:func:`_repair`). Last, the corners of triangles turned more than 30 degrees from the surface
+  are moved where that lines them up (the repair's alignment round: spot's normals 8.3 -> 7.1 degrees).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
 * **anything else** (several bodies, holes, handles, non-manifold edges): the envelope refinement of
@@ -76,6 +77,12 @@ MIN_SPHERE_COVER = 0.5
 MAX_UNCOVERED = 0.03
 
 
+def frame_diagonal(mesh, lattice: Lattice) -> float:
+    """The diagonal of the source's box in the lattice frame: turns with the source and the frame."""
+    local = mesh.vertices @ lattice.ellipsoid.world_from_local
+    return float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
+
+
 def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
     """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
     the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
@@ -86,9 +93,7 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
     from .closest import sample_surface
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces, samples, seed=3)
-    # the diagonal of the source's box in the lattice frame: turns with the source and the frame
-    local = mesh.vertices @ lattice.ellipsoid.world_from_local
-    thr = 0.005 * float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
+    thr = 0.005 * frame_diagonal(mesh, lattice)
     index = ClosestPointIndex(lattice.positions, lattice.faces)
     d = index.query(pts, k=8, exact=False).distance
     far = np.flatnonzero(d > thr)
@@ -218,9 +223,11 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     rot = frame_rotation(hit_sphere, directions[hit])
     closest = closest or ClosestPointIndex(mesh.vertices, mesh.faces)
 
+    tree = spherical.centre_tree(s, f)
+
     def place(q):
         """Positions on the repaired mesh and the source face and barycentrics of their attributes."""
-        pf, pb = spherical.locate(s, f, q)
+        pf, pb = spherical.locate(s, f, q, tree=tree)
         pos = np.einsum("kj,kjd->kd", pb, v[f[pf]])
         sf = source_face[pf].copy()
         fill = sf < 0
@@ -290,37 +297,52 @@ LOCAL_RELAX_RINGS = 8
 LOCAL_RELAX_MAX_SHARE = 0.1
 #: relaxation steps of that local relaxation
 LOCAL_RELAX_ITERATIONS = 10
+#: passes of the flip repair's alignment round (:func:`morph.flip_repair.repair_flips`, ``align=True``)
+ALIGN_PASSES = 4
 
 
 def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density) -> tuple[tuple, dict]:
     """The flip repair (:mod:`morph.flip_repair`) of the lattice at directions ``q`` (placed: ``placed``);
     where it leaves a few flipped triangles, the lattice relaxed around them (``LOCAL_RELAX_*``,
     :mod:`morph.lattice_relax` with ``density``) and repaired again, kept if fewer are left (blub's two
-    on its tail, where the map left triangles of 7% of the diagonal: 2 -> 0). Returns the placement and
-    the repair's stats, with ``"local_relax"``: what the local step did (None where none was left)."""
+    on its tail, where the map left triangles of 7% of the diagonal: 2 -> 0); then the repair's
+    alignment round (``ALIGN_PASSES``). Returns the placement and the repair's stats, with
+    ``"local_relax"``: what the local step did (None where none was left), and ``"align"``: the
+    alignment round's stats and time."""
     faces = lattice.faces
     qr = q.copy()
     out, mend = repair_flips(qr, placed, faces, place, closest, mesh, movable)
     mend["local_relax"] = None
-    if not mend["flipped_after"]:
-        return out, mend
-    region = np.zeros(len(q), dtype=bool)
+    if mend["flipped_after"]:
+        out, mend, qr = _relax_around_flips(qr, out, mend, lattice, place, closest, mesh, movable, density)
+    # last, the triangles still turned away from the surface
+    t0 = time.perf_counter()
+    out, mend["align"] = repair_flips(qr, out, faces, place, closest, mesh, movable, passes=ALIGN_PASSES, align=True,
+                                      diagonal=frame_diagonal(mesh, lattice))
+    mend["align"]["time_ms"] = (time.perf_counter() - t0) * 1e3
+    return out, mend
+
+
+def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, movable, density):
+    """:func:`_repair`'s local step: ``(placement, stats, directions)``, the relaxed ones where kept."""
+    faces = lattice.faces
+    region = np.zeros(len(qr), dtype=bool)
     region[faces[flipped_faces(out, faces, closest, mesh)].ravel()] = True
-    adj = spherical.adjacency(faces, len(q))
+    adj = spherical.adjacency(faces, len(qr))
     for _ in range(LOCAL_RELAX_RINGS):
         region |= (adj @ region.astype(np.float64)) > 0
     share = float(region.mean())
     mend["local_relax"] = {"points_share": share, "kept": False}
     if share > LOCAL_RELAX_MAX_SHARE:
-        return out, mend
+        return out, mend, qr
     q2, placed2, _ = relax_density(qr, out, faces, place, density, region & movable,
                                    unit_points(lattice.rows, lattice.cols), iterations=LOCAL_RELAX_ITERATIONS)
     out2, mend2 = repair_flips(q2, placed2, faces, place, closest, mesh, movable)
     if mend2["flipped_after"] >= mend["flipped_after"]:
-        return out, mend
+        return out, mend, qr
     mend2["local_relax"] = {"points_share": share, "kept": True, "flipped_before": mend["flipped_after"]}
     mend2["flipped_before"], mend2["thin_before"] = mend["flipped_before"], mend["thin_before"]
-    return out2, mend2
+    return out2, mend2, q2
 
 
 def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:

@@ -170,5 +170,8 @@ def summary(report: dict) -> str:
             notes.append(f"flip repair: flipped {m['flipped_before']} -> {m['flipped_after']}"
                          + (f" (relaxed around the last {local['flipped_before']})" if local.get("kept") else "")
                          + (f", under 2 deg {m['thin_before']} -> {m['thin_after']}" if "thin_before" in m else ""))
+            if m.get("align"):
+                a = m["align"]
+                notes.append(f"turned over 30 deg {a['misaligned_before']} -> {a['misaligned_after']}")
         lines.insert(2, "  refined: " + "; ".join([r["method"]] + notes))
     return "\n".join(lines)

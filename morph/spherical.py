@@ -391,15 +391,19 @@ def _walk(s: np.ndarray, f: np.ndarray, queries: np.ndarray, start: np.ndarray):
     return face, found
 
 
-def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8):
+def centre_tree(s: np.ndarray, f: np.ndarray):
+    """The search tree of the face centres of the spherical map ``s`` (for :func:`locate`)."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(normalise(s[f].mean(axis=1)))
+
+
+def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=None):
     """Source face ``(q,)`` and barycentrics ``(q, 3)`` of unit vectors ``queries`` on the spherical map
     ``s`` (central projection onto the triangles whose centres are nearest, then onto every triangle for
     the few queries none of those contains; the nearest candidate is clamped where no face contains
-    the query)."""
-    from scipy.spatial import cKDTree
-
-    centres = normalise(s[f].mean(axis=1))
-    tree = cKDTree(centres)
+    the query). ``tree``: :func:`centre_tree` of the map, where it is at hand."""
+    tree = tree if tree is not None else centre_tree(s, f)
     q = len(queries)
     face = np.full(q, -1, dtype=np.int64)
     bary = np.zeros((q, 3))

@@ -151,7 +151,8 @@ def test_what_one_lattice_cannot_cover_is_a_warning_with_the_uncovered_share(tmp
 def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     """spot's horns and ears leave lattice triangles facing away from the surface after the map (28 at
     64x128); the repair moves their corners on the sphere and leaves at most a tenth of them, then at
-    most half of the triangles under 2 degrees (120), and every point stays on the source."""
+    most half of the triangles under 2 degrees (120), then lines up the triangles turned away from the
+    surface, and every point stays on the source."""
     mesh = load_mesh(assets / "keenan_crane/spot/spot_triangulated.obj")
     res = fit(mesh, FitSettings(refine=True))
     mend = res.stats.refine["flip_repair"]
@@ -165,6 +166,11 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     assert d.max() < 1e-9 * mesh.diagonal
     # the repair is not paid for in distance: the issue's star-tier Chamfer and Hausdorff still hold
     assert rep["distance"]["chamfer_pct"] <= 0.1 and rep["distance"]["hausdorff_pct"] <= 2.0
+    # the alignment round lines up the fans across the neck (753 triangles turned over 30 degrees ->
+    # 468), which takes spot's mean normal deviation under the star tier's 8 degrees (8.3 without it)
+    align = mend["align"]
+    assert align["moved"] > 0 and 10 * align["misaligned_after"] <= 7 * align["misaligned_before"], align
+    assert rep["distance"]["normal_deviation_deg"]["mean"] <= 8.0, rep["distance"]["normal_deviation_deg"]
 
 
 def _capsule_source(height: float, radius: float) -> SourceMesh:
