@@ -23,12 +23,12 @@ the renderer and the files keep. Normals are interpolated in part-local coordina
 frame and renormalised (the length of a blend of two unit vectors is known from their dot product,
 kept per point). Between two models whose corresponding lattice triangles face very differently (the
 duck's body and the triceratops' legs: half of them differ by more than 48 degrees), those normals
-can point against the in-between lattice they shade: 532 of the duck -> triceratops pair's 16384
+can point against the in-between lattice they shade: 550 of the duck -> triceratops pair's 16384
 triangles at some in-between frame (and at neither end), rendered dark. So with ``[timeline] normals = "blend"`` (the
 default) the frame's normals turn toward the lattice's own vertex normals by ``sin^2(pi t)`` of the
 part's time (:meth:`TrackPlayer.blend_geometric_normals`): the keyframes keep their source normals
 (``t`` = 0 or 1, with zero rate of change there, so no jump into the swap), and mid-morph the shading
-follows the geometry (300 such triangles are left: where the in-between lattice itself crumples;
+follows the geometry (316 such triangles are left: where the in-between lattice itself crumples;
 ``benchmarks/bench_morph_quality.py``).
 ``"interpolated"`` keeps the interpolated normals alone (one mesh pass fewer per frame).
 """
