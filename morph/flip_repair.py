@@ -24,7 +24,9 @@ A candidate's triangle counts as flipped if its normal is against the source's f
 closest point of its centre, against the other face where that point lies on an edge, or against the
 source's smooth normal there: a strict test, with no jump where two faces are equally close, so that a
 rotated copy of the source takes the same moves (tested where the triangle is flipped now or its normal
-is not clearly with the source faces its corners lie on). Moves that would fold the grid on the sphere
+is not clearly with the source faces its corners lie on); its shortfall, where that point lies on an
+edge, takes the face of the two with the lower index (any pick by distance differs in a rotated copy:
+spot's lattices differed by 6e-4 of the diagonal, now 1e-7). Moves that would fold the grid on the sphere
 are not candidates, and in one pass no two neighbours move, so every pass is a valid lattice; a corner
 is scored again only once it or a neighbour has moved. Every point stays exactly on the source (it is
 placed through the map), so attributes follow by the fit's rules.
@@ -32,11 +34,12 @@ placed through the map), so attributes follow by the fit's rules.
 ``repair_flips(..., align=True)``, run last (:func:`morph.refine._repair`), is the **alignment round**:
 the corners of triangles turned more than 30 degrees from every one of their corners' source faces
 (``ALIGN_COS``; spot's fans across its neck, the leg joins and the horns) take, among 8 directions a
-third of a grid spacing away, the move that lowers that shortfall and the distance of the triangles' centres from
-their corners' source planes (``SAG_WEIGHT``), scored without closest-point queries (a triangle risks a
-flip where its normal is against one of its corners' normals). The flat face normals, and the best of the
-three, are what make it leave alone a triangle across a sharp crease (the Vase's octagon edges), which
-no move can straighten. Every triangle it moved is then checked by the report's own tests: a move is
+third of a grid spacing away, the move that lowers that shortfall and the distance of the triangles'
+centres from their corners' source planes (``SAG_WEIGHT``), scored without closest-point queries (a
+triangle risks a flip where its normal is against one of its corners' faces). The flat face normals,
+and the best of the three, are what make it leave alone a triangle across a sharp crease (the Vase's
+octagon edges), which no move can straighten (spot's normals 8.3 -> 7.1 degrees, the Vase's 5.1 -> 4.8;
+with the mean smooth normal as the target the Vase's got worse, 5.4). Every triangle it moved is then checked by the report's own tests: a move is
 undone where it left a triangle flipped or thin that was not, or its centre farther than 0.5% of the
 diagonal from the source where it was nearer (LeePerrySmith's Hausdorff otherwise 1.3 -> 2.5%).
 """
