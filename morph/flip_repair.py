@@ -60,6 +60,8 @@ WIDE_RINGS = (0.7, 1.0)
 DIRECTIONS = 16
 #: a lattice triangle's minimum angle below this counts against a candidate (the report's 2-degree rule)
 MIN_ANGLE_DEG = 2.0
+#: a minimum angle below this is degenerate (the report's rule)
+DEGENERATE_DEG = 1e-3
 #: faces whose normal has a cosine below this with a corner's source face get the exact flip test
 #: (the others the nearest sites' triangles only)
 SUSPECT_COS = 0.9
@@ -209,11 +211,13 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
             np.einsum("ij,ij->i", ns, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
             np.einsum("ij,ij->i", ns, source_normals[face]))
     flip = flip.reshape(nc, -1)
-    thin = (triangle_angles(t3.reshape(-1, 3), corners).min(axis=1) < MIN_ANGLE_DEG).reshape(nc, -1)
+    least = triangle_angles(t3.reshape(-1, 3), corners).min(axis=1).reshape(nc, -1)
+    thin = least < MIN_ANGLE_DEG
     deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
     per = lambda x: _per(slot, nv, x)   # noqa: E731
-    # rounded, so that a rotated copy of the source takes the same choices
-    score = np.where(per(fold) > 0, np.inf, 1e4 * per(flip) + 1e2 * per(thin)
+    # rounded, so that a rotated copy of the source takes the same choices; a degenerate triangle (the
+    # report's angle rule) weighs as much as a flipped one, so no move trades one for the other
+    score = np.where(per(fold) > 0, np.inf, 1e4 * (per(flip) + per(least < DEGENERATE_DEG)) + 1e2 * per(thin)
                      + np.round(DEFICIT_WEIGHT * per(deficit) + move, 6))
     return cands, placed, score
 
