@@ -174,8 +174,9 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
 
 def _per(slot, nv, x):
     """Sums ``(v, c)`` over each corner's triangles of the per-candidate-triangle values ``x (c, pairs)``."""
-    return np.stack([np.bincount(slot, weights=x[c].astype(np.float64), minlength=nv)
-                     for c in range(len(x))], axis=1)
+    nc = len(x)
+    bins = (slot[None, :] + nv * np.arange(nc)[:, None]).ravel()
+    return np.bincount(bins, weights=np.asarray(x, dtype=np.float64).ravel(), minlength=nv * nc).reshape(nc, nv).T
 
 
 def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings):
@@ -371,9 +372,9 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     # (with a margin, so that a rotated copy of the source undoes the same moves)
     far = np.maximum(far, FAR_PCT / 100.0 * diagonal) + 1e-6 * diagonal
     reverted = 0
+    now, dist = _flipped_exact(pos, faces, touched, closest, source_normals)
+    flipped[touched] |= now
     while len(touched):
-        now, dist = _flipped_exact(pos, faces, touched, closest, source_normals)
-        flipped[touched] |= now
         new = touched[(flipped[touched] & ~was) | (thin[touched] & ~keep[5][touched]) | (dist > far)]
         back = np.zeros(n, dtype=bool)
         back[faces[new].ravel()] = True
@@ -387,6 +388,9 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
         thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
         aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
+        # the report's tests again where a corner went back (all of them among the touched faces)
+        now, dist[np.searchsorted(touched, near)] = _flipped_exact(pos, faces, near, closest, source_normals)
+        flipped[near] |= now
     return (pos, sface, sbary), {"misaligned_before": misaligned_before,
                                  "misaligned_after": int((aligned < ALIGN_COS).sum()), "passes": p3,
                                  "moved": int(moved.sum()), "reverted": reverted}
