@@ -2,7 +2,8 @@
 tiers of meshes and the shapes a genus-0 lattice cannot cover: Chamfer, Hausdorff, F-score at 0.5%,
 mean normal deviation, uncovered area, flipped and degenerate faces, share of triangles with a minimum
 angle >= 2 degrees, the refinement's time and method (``sph``: spherical map, ``env``: envelope, with
-the reason); the paper's stage alone and refined, and whether each tier's thresholds hold.
+the reason); the paper's stage alone and refined, and whether each tier's thresholds hold (time: at
+most 1 s for meshes up to 20k triangles).
 
     MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py
 """
@@ -39,8 +40,17 @@ def method_label(r: dict) -> str:
     return "sph+relax" if (r.get("relax") or {}).get("kept") else "sph"
 
 
-def verdict(d: dict, q: dict, limits: dict) -> str:
+#: the issue's time limit: refinement at 64x128 in at most this many ms for meshes up to MAX_TRIANGLES
+TIME_LIMIT_MS = 1000.0
+MAX_TRIANGLES = 20000
+
+
+def verdict(d: dict, q: dict, limits: dict, r: dict, triangles: int) -> str:
+    """The thresholds a refined fit misses (``r``: its refinement stats; the time limit applies to
+    meshes of at most ``MAX_TRIANGLES`` triangles)."""
     failed = [k for k, ok in passes(d, q, limits).items() if not ok]
+    if triangles <= MAX_TRIANGLES and r.get("time_ms", 0) > TIME_LIMIT_MS:
+        failed.append("time")
     return "all met" if not failed else "missed: " + ", ".join(failed)
 
 
@@ -71,7 +81,7 @@ def main() -> None:
                 d, q, r = rep["distance"], rep["quality"], res.stats.refine
                 how = ""
                 if refine:
-                    how = method_label(r) + ("" if limits is None else "  " + verdict(d, q, limits))
+                    how = method_label(r) + ("" if limits is None else "  " + verdict(d, q, limits, r, len(mesh.faces)))
                 print(f"{Path(rel).stem[:24]:24} {'refined' if refine else 'paper':7} {figures(d, q, r)} {how}")
             for w in topology_warnings(mesh):
                 print(f"   warning: {w}")

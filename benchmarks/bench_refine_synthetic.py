@@ -101,7 +101,7 @@ def main() -> None:
         res = fit(mesh, FitSettings(refine=True))
         rep = fit_report(mesh, res.lattice, res.stats)
         d, q, r = rep["distance"], rep["quality"], res.stats.refine
-        print(f"{name[:22]:22} {len(f):6d} {figures(d, q, r)} {method_label(r)}  [{tier}] {verdict(d, q, limits)}",
+        print(f"{name[:22]:22} {len(f):6d} {figures(d, q, r)} {method_label(r)}  [{tier}] {verdict(d, q, limits, r, len(f))}",
               flush=True)
 
 
