@@ -75,8 +75,8 @@ DEFICIT_WEIGHT = 30.0
 MIN_GAIN = 0.5
 #: passes without fewer flipped triangles before the wide rings are tried, or the repair stops
 STALE = 3
-#: the alignment round takes the corners of triangles whose normal has a cosine below this with their
-#: corners' mean smooth normal (30 degrees off) ...
+#: the alignment round takes the corners of triangles whose normal has a cosine below this with each of
+#: their corners' source faces (30 degrees off, :func:`_alignment`) ...
 ALIGN_COS = 0.87
 #: ... and weighs their shortfall so, against a move's length in grid spacings
 ALIGN_WEIGHT = 30.0
@@ -172,6 +172,15 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
             moved(pos, cpos), moved(q, cands), moved(sface, cface), moved(sbary, cbary))
 
 
+def _fold_and_angle(t3: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per candidate triangle ``(c, pairs)``: whether it folds the grid on the sphere (directions ``ts``)
+    and its minimum angle in degrees (positions ``t3``)."""
+    nc = len(t3)
+    corners = np.arange(t3.size // 3).reshape(-1, 3)       # the candidate triangles, flat
+    fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
+    return fold, triangle_angles(t3.reshape(-1, 3), corners).min(axis=1).reshape(nc, -1)
+
+
 def _per(slot, nv, x):
     """Sums ``(v, c)`` over each corner's triangles of the per-candidate-triangle values ``x (c, pairs)``."""
     nc = len(x)
@@ -186,8 +195,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     cands, placed, move, slot, tri_index, t3, ts, cf, _ = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, rings)
     nv, nc = move.shape
-    corners = np.arange(t3.size // 3).reshape(-1, 3)       # the candidate triangles, flat
-    fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
+    fold, least = _fold_and_angle(t3, ts)
     nrm = _normals(t3).reshape(-1, 3)
     # only triangles flipped now or not clearly with the source faces their corners lie on are tested
     cos = np.einsum("kd,kjd->kj", nrm, source_normals[cf.reshape(-1, 3)]).min(axis=1)
@@ -205,14 +213,12 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
         flip[sus] = ((np.einsum("ij,ij->i", ns, smooth) < 0)
                      | (np.einsum("ij,ij->i", ns, source_normals[cc.face]) < 0)
                      | (on_edge & (np.einsum("ij,ij->i", ns, source_normals[np.maximum(other, 0)]) < 0)))
-        # the smaller cosine, with the other face too where the closest point is on an edge (no jump there)
-        # where the closest point is on an edge, the face of the two with the lower index (no arbitrary pick)
+        # the smaller cosine; where the closest point is on an edge, the face of the two with the lower index (no arbitrary pick)
         face = np.where(on_edge, np.minimum(cc.face, other), cc.face)
         cos[sus] = np.minimum(
             np.einsum("ij,ij->i", ns, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
             np.einsum("ij,ij->i", ns, source_normals[face]))
     flip = flip.reshape(nc, -1)
-    least = triangle_angles(t3.reshape(-1, 3), corners).min(axis=1).reshape(nc, -1)
     thin = least < MIN_ANGLE_DEG
     deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
     per = lambda x: _per(slot, nv, x)   # noqa: E731
@@ -223,12 +229,17 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     return cands, placed, score
 
 
+def _corner_cosines(pos, sface, source_normals) -> np.ndarray:
+    """Cosines ``(..., 3)`` of the normals of triangles given by their corners' positions
+    ``pos (..., 3, 3)`` with the normals of the source faces ``sface (..., 3)`` their corners lie on."""
+    return np.einsum("...d,...jd->...j", _normals(pos), source_normals[sface])
+
+
 def _alignment(pos, sface, source_normals) -> np.ndarray:
-    """Cosine ``(...)`` of the normals of triangles given by their corners' positions ``pos (..., 3, 3)``
-    with the nearest of the normals of the source faces ``sface (..., 3)`` their corners lie on (flat
-    normals, and the best of the three: a triangle across a sharp crease, whose corners lie on both
-    sides, is not counted as turned away)."""
-    return np.einsum("...d,...jd->...j", _normals(pos), source_normals[sface]).max(axis=-1)
+    """Cosine ``(...)`` of triangles with the nearest of their corners' source face normals
+    (:func:`_corner_cosines`; flat normals, and the best of the three: a triangle across a sharp crease,
+    whose corners lie on both sides, is not counted as turned away)."""
+    return _corner_cosines(pos, sface, source_normals).max(axis=-1)
 
 
 def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings):
@@ -240,11 +251,10 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     cands, placed, move, slot, _, t3, ts, cf, _ = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, ALIGN_RINGS, ALIGN_DIRECTIONS)
     nv, nc = move.shape
-    corners = np.arange(t3.size // 3).reshape(-1, 3)
-    fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
-    face_cos = np.einsum("cpd,cpjd->cpj", _normals(t3), source_normals[cf])
+    fold, least = _fold_and_angle(t3, ts)
+    face_cos = _corner_cosines(t3, cf, source_normals)
     risk = face_cos.min(axis=-1) < 0
-    thin = (triangle_angles(t3.reshape(-1, 3), corners).min(axis=1) < MIN_ANGLE_DEG).reshape(nc, -1)
+    thin = least < MIN_ANGLE_DEG
     # % of the diagonal
     sag = pct * np.abs(np.einsum("cpjd,cpjd->cpj", t3.mean(axis=2)[:, :, None, :] - plane_points[cf],
                                  source_normals[cf])).min(axis=-1)
@@ -294,6 +304,14 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     moved = np.zeros(n, dtype=bool)
     thin = triangle_angles(pos, faces).min(axis=1) < MIN_ANGLE_DEG
 
+    def refresh(near, flips):
+        """The masks of the faces ``near`` after their corners moved (``flips``: the cheap flip test too)."""
+        thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
+        if align:
+            aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
+        if flips:
+            flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+
     def run(bad, count, passes, scorer=_score, wide=True):
         """Passes over the corners of the faces ``bad()`` until ``count()`` stalls; returns the passes."""
         rings, best_count, stale = RINGS, count(), 0
@@ -331,12 +349,8 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 moved[taken] = True
                 settled[taken] = False
                 settled[adj[np.flatnonzero(taken)].indices] = False
-                near = np.unique(incidence[np.flatnonzero(taken)].indices)
-                thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
-                if align:    # (flips: checked at the end)
-                    aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
-                else:
-                    flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+                # (the alignment round's flips: checked at the end)
+                refresh(np.unique(incidence[np.flatnonzero(taken)].indices), flips=not align)
             c = count()
             if c < best_count:
                 best_count, stale = c, 0
@@ -349,7 +363,6 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 settled[:] = False
         return p
 
-    aligned = _alignment(pos[faces], sface[faces], source_normals)
     thin_before = int(thin.sum())
     if not align:
         p = run(lambda: flipped, lambda: int(flipped.sum()), passes) if flipped.any() else 0
@@ -361,13 +374,12 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     # the alignment round: triangles turned away from their corners' faces by more than ALIGN_COS
     aligned = _alignment(pos[faces], sface[faces], source_normals)
     misaligned_before = int((aligned < ALIGN_COS).sum())
-    keep = (q.copy(), pos.copy(), sface.copy(), sbary.copy(), flipped.copy(), thin.copy())
+    q0, pos0, sface0, sbary0, thin0 = q.copy(), pos.copy(), sface.copy(), sbary.copy(), thin.copy()
     p3 = run(lambda: aligned < ALIGN_COS,
              lambda: int(round(1e3 * np.maximum(0.0, ALIGN_COS - aligned).sum())), passes, _align_score, wide=False)
     # the report's own test on the triangles the round moved: it may not leave one flipped or thin
     touched = np.unique(incidence[np.flatnonzero(moved)].indices)
-    was, far = _flipped_exact(keep[1], faces, touched, closest, source_normals)
-    was |= keep[4][touched]
+    was, far = _flipped_exact(pos0, faces, touched, closest, source_normals)
     # nor one farther from the source than it was, beyond the F-score's 0.5% of the diagonal
     # (with a margin, so that a rotated copy of the source undoes the same moves)
     far = np.maximum(far, FAR_PCT / 100.0 * diagonal) + 1e-6 * diagonal
@@ -375,19 +387,17 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     now, dist = _flipped_exact(pos, faces, touched, closest, source_normals)
     flipped[touched] |= now
     while len(touched):
-        new = touched[(flipped[touched] & ~was) | (thin[touched] & ~keep[5][touched]) | (dist > far)]
+        new = touched[(flipped[touched] & ~was) | (thin[touched] & ~thin0[touched]) | (dist > far)]
         back = np.zeros(n, dtype=bool)
         back[faces[new].ravel()] = True
         back &= moved
         if not back.any():
             break
         reverted += int(back.sum())
-        q[back], pos[back], sface[back], sbary[back] = keep[0][back], keep[1][back], keep[2][back], keep[3][back]
+        q[back], pos[back], sface[back], sbary[back] = q0[back], pos0[back], sface0[back], sbary0[back]
         moved &= ~back
         near = np.unique(incidence[np.flatnonzero(back)].indices)
-        flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
-        thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
-        aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
+        refresh(near, flips=True)
         # the report's tests again where a corner went back (all of them among the touched faces)
         now, dist[np.searchsorted(touched, near)] = _flipped_exact(pos, faces, near, closest, source_normals)
         flipped[near] |= now
