@@ -65,6 +65,13 @@ def test_exports_open_in_trimesh(tmp_path, duck_fit, ext):
         assert np.allclose(back.visual.uv, np.nan_to_num(lat.uv), atol=1e-6)
 
 
+def _assert_star_tier_distances(d: dict) -> None:
+    """The refinement issue's star-like tier: Chamfer <= 0.1%, Hausdorff <= 2%, F-score >= 0.97 and mean
+    normal deviation <= 8 degrees (``d``: a fit report's distances)."""
+    assert d["chamfer_pct"] <= 0.1 and d["hausdorff_pct"] <= 2.0 and d["fscore_0.5pct"]["f"] >= 0.97, d
+    assert d["normal_deviation_deg"]["mean"] <= 8.0, d
+
+
 def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
     for rel in GENUS0:
         stem = rel.split("/")[-1].split(".")[0]
@@ -89,9 +96,7 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
             # F-score >= 0.97, normals <= 8 degrees) as a spherical fit
             relax = report["refinement"]["relax"]
             assert relax["kept"] and relax["uncovered_check"][1] < 0.5 * relax["uncovered_check"][0], relax
-            d = report["distance"]
-            assert d["chamfer_pct"] <= 0.1 and d["hausdorff_pct"] <= 2.0 and d["fscore_0.5pct"]["f"] >= 0.97, d
-            assert d["normal_deviation_deg"]["mean"] <= 8.0, d
+            _assert_star_tier_distances(report["distance"])
         if stem in ("LeePerrySmith", "spot_triangulated", "blub_triangulated"):
             # every threshold of the refinement issue's star-like tier but time: no flipped lattice
             # triangle, 99% with a minimum angle of 2 degrees or more, and the distances and normals
@@ -104,9 +109,7 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
                 assert local["kept"] and flipped < local["flipped_before"] and flipped <= 1, report["refinement"]
             else:
                 assert flipped == 0, rel
-            d = report["distance"]
-            assert d["chamfer_pct"] <= 0.1 and d["hausdorff_pct"] <= 2.0 and d["fscore_0.5pct"]["f"] >= 0.97, d
-            assert d["normal_deviation_deg"]["mean"] <= 8.0, d
+            _assert_star_tier_distances(report["distance"])
 
 
 def test_heatmap_picture(tmp_path, assets, morph_cli):

@@ -166,8 +166,8 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     assert d.max() < 1e-9 * mesh.diagonal
     # the repair is not paid for in distance: the star-tier Chamfer and Hausdorff still hold
     assert rep["distance"]["chamfer_pct"] <= 0.1 and rep["distance"]["hausdorff_pct"] <= 2.0
-    # the alignment round lines up the fans across the neck (753 triangles turned over 30 degrees ->
-    # 468), which takes spot's mean normal deviation under the star tier's 8 degrees (8.3 without it)
+    # the alignment round lines up the fans across the neck (752 triangles turned over 30 degrees ->
+    # 469), which takes spot's mean normal deviation under the star tier's 8 degrees (8.3 without it)
     align = mend["align"]
     assert align["moved"] > 0 and 10 * align["misaligned_after"] <= 7 * align["misaligned_before"], align
     assert rep["distance"]["normal_deviation_deg"]["mean"] <= 8.0, rep["distance"]["normal_deviation_deg"]
