@@ -58,19 +58,27 @@ def main() -> None:
         fs = fit_scene(load_scene(scene))
         n = len(fs.keys[0].local)
         print(f"{len(fs.tracks)} parts x {64 * 128 + 2} lattice points = {n} points, {len(fs.faces)} triangles")
-        player = TrackPlayer(fs.tracks)
         us = np.linspace(0.0, 1.0, 400)
-        for _ in range(20):
-            player.state(0, 0.5)
-        runs = []
-        for _ in range(5):
+        for untangle in (False, True):
+            player = TrackPlayer(fs.tracks, untangle=untangle)
             t0 = time.perf_counter()
-            for u in us:
-                player.state(0, float(u))
-            runs.append((time.perf_counter() - t0) / len(us))
-        best, med = min(runs), float(np.median(runs))
-        print(f"interpolation: {1e3 * med:.3f} ms per frame (median of 5 x 400 frames, best {1e3 * best:.3f} ms): "
-              f"{1 / med:.0f} frames per second")
+            player.state(0, 0.5)            # solves the segment's in-between corrections (once)
+            if untangle:
+                solved = [p.stats for p in player.paths.values() if p is not None]
+                print(f"in-between corrections (timeline.untangle, once per segment): {time.perf_counter() - t0:.2f} s; "
+                      f"{len(solved)} of {len(fs.tracks)} parts need one, moving "
+                      f"{sum(s['rows'] for s in solved)} points")
+            for _ in range(20):
+                player.state(0, 0.5)
+            runs = []
+            for _ in range(5):
+                t0 = time.perf_counter()
+                for u in us:
+                    player.state(0, float(u))
+                runs.append((time.perf_counter() - t0) / len(us))
+            best, med = min(runs), float(np.median(runs))
+            print(f"interpolation (untangle = {str(untangle).lower()}): {1e3 * med:.3f} ms per frame (median of "
+                  f"5 x 400 frames, best {1e3 * best:.3f} ms): {1 / med:.0f} frames per second")
         runs = []
         for _ in range(5):
             t0 = time.perf_counter()

@@ -5,7 +5,8 @@
   and for comparison ``"interpolated"``); counted at the two keyframes and in every
   in-between frame, reporting those flipped in some in-between frame but at neither end (target 0);
   and, geometry only, the triangles that fold over during the morph (their orientation reversed against
-  their orientation at both ends);
+  their orientation at both ends); with and without the in-between correction
+  (``[timeline] untangle``, ``morph/inbetween.py``), and what the correction cost;
 * the jump at each swap (the keyframes show the original models): the largest distance between the
   original and its approximation (fit report, % of the diagonal), and the rendered difference at the
   swap (mean |RGB| and share of pixels off by more than 0.05, 256x192, 16 spp, same seed).
@@ -84,8 +85,13 @@ def main() -> None:
         from morph.scene_file import load_scene
 
         fs = fit_scene(load_scene(scene))
-        for mode in ("blend", "interpolated"):
-            flip_counts(dataclasses.replace(fs, scene=dataclasses.replace(fs.scene, normals=mode)), mode)
+        for mode, untangle in (("blend", True), ("blend", False), ("interpolated", True), ("interpolated", False)):
+            print(f"[timeline] untangle = {str(untangle).lower()}:")
+            flip_counts(dataclasses.replace(fs, scene=dataclasses.replace(fs.scene, normals=mode, untangle=untangle)),
+                        mode)
+        for (track, segment), path in sorted(fs.player.paths.items()):
+            if path is not None:
+                print(f"in-between correction of {fs.tracks[track].name!r}, segment {segment}: {path.stats}")
         res = run_demo(scene, Path(tmp) / "demo")
         jumps = json.loads((Path(tmp) / "demo" / "swap_jumps.json").read_text())
         for k, j in sorted(jumps.items()):

@@ -48,7 +48,8 @@ class FittedScene:
     @cached_property
     def player(self):
         from .part_morph import TrackPlayer
-        return TrackPlayer(self.tracks)
+        # the correction is solved against the blended shading normals (morph/inbetween.py)
+        return TrackPlayer(self.tracks, untangle=self.scene.untangle and self.scene.normals == "blend")
 
 
 def progress(msg: str) -> None:
@@ -338,10 +339,31 @@ def texture_state(fs: FittedScene, frame: int):
     return (1 - t) * fs.textures[ft.segment] + t * fs.textures[b]
 
 
+def _report_paths(fs: FittedScene) -> None:
+    """One progress line per in-between correction the player has just solved (morph/inbetween.py)."""
+    player = fs.player
+    told = player.__dict__.setdefault("reported", set())
+    for (i, segment), path in player.paths.items():
+        if (i, segment) in told:
+            continue
+        told.add((i, segment))
+        if path is None:
+            continue
+        st, where = path.stats, f"in-between correction, part {fs.tracks[i].name!r}, segment {segment + 1}"
+        if "skipped" in st:
+            progress(f"warning: {where}: not applied: the plain blend flips {st['flipped_faces']} triangles "
+                     f"({st['skipped']}; the fitted lattices crumple, see their fit reports)")
+        else:
+            progress(f"{where}: {st['flipped_faces']} triangles folded by the plain blend, {st['rows']} points "
+                     f"corrected (at most {st['max_offset_pct']}% of the size), {st['samples']} samples, "
+                     f"{st['time_ms'] / 1e3:.1f} s")
+
+
 def frame_state(fs: FittedScene, frame: int):
     """Positions, colours, normals of ``frame`` (normalised frame), and its :class:`FrameTime`."""
     ft = fs.scene.timeline.at(frame)
     pos, col, nor = fs.player.state(ft.segment, ft.u)
+    _report_paths(fs)
     if fs.scene.normals == "blend":
         nor = fs.player.blend_geometric_normals()
     return pos.copy(), col.copy(), nor.copy(), ft

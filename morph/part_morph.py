@@ -29,8 +29,10 @@ default) the frame's normals turn toward the lattice's own vertex normals by ``s
 part's time (:meth:`TrackPlayer.blend_geometric_normals`): the keyframes keep their source normals
 (``t`` = 0 or 1, with zero rate of change there, so no jump into the swap), and mid-morph the shading
 follows the geometry (316 such triangles are left: where the in-between lattice itself crumples;
-``benchmarks/bench_morph_quality.py``).
-``"interpolated"`` keeps the interpolated normals alone (one mesh pass fewer per frame).
+``benchmarks/bench_morph_quality.py``). With ``[timeline] untangle = true`` (the default, with blended
+normals) those crumples get a correction, solved once per segment and zero at the keyframes
+(:mod:`morph.inbetween`): 0 are left in the pair's in-between frames.
+``"interpolated"`` keeps the interpolated normals alone (one mesh pass fewer per frame, no correction).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .inbetween import untangle_path
 from .lattice import face_incidence
 from .parts import PartFrame, blend_frames, quat_from_matrix
 
@@ -81,8 +84,11 @@ class TrackPlayer:
     (a few microseconds per part), then the parts' arrays are filled. (Threads over the parts were
     slower here: each part's arrays are too small to pay for the hand-over.)"""
 
-    def __init__(self, tracks):
+    def __init__(self, tracks, untangle: bool = True):
         self.tracks = list(tracks)
+        self.untangle = untangle
+        self.paths: dict = {}                         # (track, segment) -> InbetweenPath or None
+        self._shade = [None] * len(self.tracks)      # per track: (rows, weights) of the last state()
         sizes = [len(t.local[0]) for t in self.tracks]
         self.slices = [slice(o, o + n) for o, n in zip(np.cumsum([0] + sizes[:-1]), sizes)]
         total = sum(sizes)
@@ -152,6 +158,7 @@ class TrackPlayer:
         m = self._m[i]                              # [[s R^T], [origin]]: placing is one product
         m[:3] = frame.scale * rt
         m[3] = frame.origin
+        self._shade[i] = None
         if t == 0.0 or t == 1.0:
             k = a if t == 0.0 else b
             np.matmul(self.local4[i][k], m, out=pos)
@@ -165,6 +172,11 @@ class TrackPlayer:
             tmp4, tmp, sq = self._tmp4[i], self._tmp[i], self._sq[i]
             np.multiply(dl, t, out=tmp4)
             tmp4 += self.local4[i][a]
+            path = self.path(i, a) if self.untangle else None
+            if path is not None and len(path.rows):
+                offsets, weights = path.at(t)
+                tmp4[path.rows, :3] += offsets
+                self._shade[i] = (path.rows, weights)
             np.matmul(tmp4, m, out=pos)
             np.multiply(dc, np.float32(t), out=col)
             col += self.colors[i][a]
@@ -182,6 +194,20 @@ class TrackPlayer:
             np.maximum(sq, np.float32(1e-24), out=sq)
             np.sqrt(sq, out=sq)
             nor /= sq[:, None]
+
+    def path(self, i: int, segment: int):
+        """Track ``i``'s in-between correction for ``segment`` (:mod:`morph.inbetween`), solved the first
+        time it is needed; ``None`` where the plain blend needs none, and for a part that grows or shrinks
+        in the segment (its shape does not morph: the frame's scale does)."""
+        key = (i, segment)
+        if key not in self.paths:
+            tr = self.tracks[i]
+            if not (tr.present[segment] and tr.present[segment + 1]):
+                self.paths[key] = None
+                return None
+            self.paths[key] = untangle_path(tr.faces, tr.local[segment], tr.local[segment + 1],
+                                            tr.normals[segment], tr.normals[segment + 1])
+        return self.paths[key]
 
     def state(self, segment: int, u: float):
         cache: dict = {}
@@ -210,6 +236,10 @@ class TrackPlayer:
             own = self._incidence[i] @ np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # area-weighted
             own /= np.maximum(np.linalg.norm(own, axis=1, keepdims=True), 1e-300)
             w = np.sin(np.pi * t) ** 2
+            if self._shade[i] is not None:          # raised where the in-between correction says so
+                rows, raised = self._shade[i]
+                w = np.full((sl.stop - sl.start, 1), w)
+                w[rows, 0] = np.maximum(w[rows, 0], raised)
             x = (1.0 - w) * self.nor[sl] + w * own
             self.nor[sl] = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
         return self.nor

@@ -13,6 +13,7 @@
     easing = "smoothstep"      # linear | smoothstep | ease_in | ease_out | ease_in_out | cubic_bezier
     bezier = [0.25, 0.1, 0.25, 1.0]
     normals = "blend"          # blend | interpolated: in-between shading normals (morph/part_morph.py)
+    untangle = true            # correct in-betweens where the linear blend folds (morph/inbetween.py)
 
     [render]                   # and [camera], [[light]], [ground], [material]: morph/render_settings.py
     quality = "preview"
@@ -105,6 +106,8 @@ class TimelineSpec:
     normals: str = field(default="blend", metadata={
         "doc": "in-between normals: blend (the keyframes' normals turning into the lattice's own in mid-morph) "
                "or interpolated (the keyframes' normals, renormalised)", "choices": NORMALS})
+    untangle: bool = field(default=True, metadata={
+        "doc": "correct the in-between lattices where the linear blend folds (with blend normals; morph/inbetween.py)"})
 
 
 @dataclass(frozen=True)
@@ -141,6 +144,7 @@ class Scene:
     part_specs: tuple = ()          # PartSpec per named part
     pairing: str = "name"
     normals: str = "blend"          # in-between normals (timeline.normals; morph/part_morph.py)
+    untangle: bool = True           # in-between correction (timeline.untangle; morph/inbetween.py)
 
 
 def _resolve(value: str, base: Path, where: str) -> Path:
@@ -204,4 +208,4 @@ def load_scene(path: str | Path) -> Scene:
     return Scene(path, tuple(meshes), tuple(textures), tuple(yaws), tuple(fits), timeline, spec.render,
                  spec.camera, tuple(lights), spec.ground, spec.material,
                  tuple(k.parts for k in spec.keyframe), tuple(dict(k.rename) for k in spec.keyframe),
-                 tuple(spec.part), spec.parts.pairing, tl.normals)
+                 tuple(spec.part), spec.parts.pairing, tl.normals, tl.untangle)

@@ -1,0 +1,237 @@
+"""Untangled in-between lattices: where the linear blend of two fitted lattices crumples, a small
+correction, zero at both keyframes, keeps every in-between triangle facing the way it is shaded.
+
+Two fitted lattices share one topology, but corresponding triangles can sit very differently on the two
+models (duck -> triceratops: half of them turn by more than 60 degrees, 1% by more than 170; some
+turn in their own plane, as where the two fits wind a pole's fan differently). Their linear blend then
+folds locally: 316 of the pair's 16384 triangles face against their shading normals in some
+in-between frame and at neither end (``benchmarks/bench_morph_quality.py``). Interpolating each
+triangle's rotation instead (Poisson / as-rigid-as-possible shape interpolation, Xu et al. 2005;
+Alexa et al. 2000) was measured and is worse here (236 such triangles, folds 115 -> 142): with
+rotations near 180 degrees the neighbouring triangles pick inconsistent arcs.
+
+So the blend stays linear and gets a correction, solved once per segment at a set of part times and
+interpolated linearly between them (two small products per frame, on the rows that ever move). At a
+sample time the blend is checked with the renderer's own rule (a triangle is flipped when its geometric
+normal points against the mean of its corners' shading normals, those of ``[timeline] normals =
+"blend"``) and repaired where it fails:
+
+* a triangle that agrees with the lattice's own vertex normals but not with the blended source normals
+  (near a keyframe, where shading still follows the source) gets its corners' shading turned fully to
+  the lattice's own normals (a per-vertex weight that raises the ``sin^2(pi t)`` blend);
+* a triangle that folds against the lattice's own normals (a crumple of the geometry) has its corners,
+  and ``ring`` rings around them, moved half-way to their neighbours' mean (umbrella smoothing), the
+  ring widening when the count stalls.
+
+Samples are marched from each keyframe toward the middle, each starting from its neighbour's
+correction, so that consecutive corrections are alike and their linear blend is itself untangled; an
+interval whose quarter points still fail gets its midpoint solved too (a few rounds). Only the rows
+that some sample moves or re-shades are kept, and a segment whose plain blend flips nothing at the
+probe times has no path at all, so it costs nothing per frame. Frames between the checked times are
+not guaranteed: duck -> triceratops has 0 such triangles in its 23 in-between frames, and 38
+at 12 of 399 evenly spaced times.
+
+Faces flipped at either keyframe are left alone (they are the fit's own, and the keyframes show the
+originals). Positions are in the part's local coordinates; the rule is the same in any frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lattice import face_incidence
+from .spherical import adjacency
+
+SAMPLES = 32            #: uniform part times per segment (before refinement)
+ROUNDS = 4              #: rounds of midpoint refinement
+MIN_STEP = 1.0 / 1024   #: shortest interval refined
+ITERATIONS = 60         #: repair iterations per sample
+DAMP = 0.5              #: share of the way to the neighbours' mean per smoothing step
+MAX_RING = 2            #: widest ring of neighbours smoothed around a crumple (3: 0 flips too, more folds)
+SHADE_RING = 1          #: rings around a shading mismatch whose weight is raised
+STALL = 4               #: iterations without progress before the ring widens
+MAX_SHARE = 0.05        #: beyond this share of triangles flipped by the plain blend, no correction
+
+
+@dataclass(frozen=True)
+class InbetweenPath:
+    """The correction of one segment: at part times ``times`` (0 ... 1), the offsets of lattice rows
+    ``rows`` (``(len(times), len(rows), 3)``) and their shading weights toward the lattice's own normals
+    (``(len(times), len(rows))``); both zero at 0 and 1."""
+
+    rows: np.ndarray
+    times: np.ndarray
+    offsets: np.ndarray
+    weights: np.ndarray
+    stats: dict
+
+    def at(self, t: float):
+        """Offsets and weights of ``rows`` at part time ``t`` (linear between the samples; arrays reused
+        from call to call)."""
+        j = int(np.searchsorted(self.times, t, side="right")) - 1
+        j = min(max(j, 0), len(self.times) - 2)
+        s = (t - self.times[j]) / (self.times[j + 1] - self.times[j])
+        d, w = self._out
+        np.subtract(self.offsets[j + 1], self.offsets[j], out=d)
+        d *= s
+        d += self.offsets[j]
+        np.subtract(self.weights[j + 1], self.weights[j], out=w)
+        w *= s
+        w += self.weights[j]
+        return d, w
+
+    @property
+    def _out(self):
+        out = self.__dict__.get("_buffers")
+        if out is None:
+            out = (np.empty(self.offsets.shape[1:]), np.empty(self.weights.shape[1:]))
+            object.__setattr__(self, "_buffers", out)
+        return out
+
+
+def _unit(x):
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
+
+
+class _Blend:
+    """The renderer's flipped rule on (a sub-mesh of) the blend of lattices ``a`` and ``b``."""
+
+    def __init__(self, faces, a, b, na, nb):
+        self.faces, self.a, self.b = faces, a, b
+        self.na, self.nb = np.asarray(na, float), np.asarray(nb, float)
+        self.inc = face_incidence(faces, len(a))
+        self.corners = tuple(np.ascontiguousarray(faces[:, k]) for k in range(3))
+
+    def lerp(self, t):
+        return (1.0 - t) * self.a + t * self.b
+
+    def tests(self, p, t, w=None, folds=True):
+        """Per face: flipped against the shading normals, and (``folds``) folded against the lattice's
+        own vertex normals."""
+        f0, f1, f2 = self.corners
+        p0 = p[f0]
+        g = np.cross(p[f1] - p0, p[f2] - p0)
+        own = _unit(self.inc @ g)
+        blend = np.full((len(p), 1), np.sin(np.pi * t) ** 2)
+        if w is not None:
+            np.maximum(blend, w[:, None], out=blend)
+        shade = (1.0 - blend) * _unit((1.0 - t) * self.na + t * self.nb) + blend * own
+        shade = _unit(shade)
+        flipped = np.einsum("ij,ij->i", g, shade[f0] + shade[f1] + shade[f2]) < 0
+        if not folds:
+            return flipped, None
+        return flipped, np.einsum("ij,ij->i", g, own[f0] + own[f1] + own[f2]) < 0
+
+
+def _dilate(adj, mask, rings):
+    for _ in range(rings):
+        mask = (adj @ mask.astype(np.float64)) > 0
+    return mask
+
+
+def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath | None:
+    """The correction of the segment from lattice ``a`` (normals ``na``) to ``b`` (``nb``); ``None``
+    where the plain blend flips nothing at the probe times (``2 * samples - 1`` of them); a path with no
+    rows and ``stats["skipped"]`` where it flips more than ``MAX_SHARE`` of the triangles (lattices that
+    crumple that much are the fit's problem, and repairing them here would rework most of the lattice)."""
+    t0 = time.perf_counter()
+    faces = np.asarray(faces)
+    whole = _Blend(faces, a, b, na, nb)
+    ends = whole.tests(a, 0.0, folds=False)[0] | whole.tests(b, 1.0, folds=False)[0]
+    hot = np.zeros(len(faces), bool)
+    for t in np.linspace(0.0, 1.0, 2 * samples + 1)[1:-1]:
+        hot |= whole.tests(whole.lerp(t), t, folds=False)[0] & ~ends
+    if not hot.any():
+        return None
+    if hot.mean() > MAX_SHARE:      # the lattices themselves crumple: beyond a local repair
+        none = np.zeros(0, int)
+        return InbetweenPath(none, np.array([0.0, 1.0]), np.zeros((2, 0, 3)), np.zeros((2, 0)),
+                             {"flipped_faces": int(hot.sum()), "skipped": f"over {MAX_SHARE:.0%} of the triangles",
+                              "time_ms": round(1e3 * (time.perf_counter() - t0), 1)})
+    n = len(a)
+    adj = adjacency(faces, n)
+    blend = whole
+
+    def failing(p, t, w, folds=True):
+        flipped, folded = blend.tests(p, t, w, folds)
+        return flipped & ~ends, folded
+
+    def solve(t, d, w):
+        p = blend.lerp(t) + d
+        w = w.copy()
+        ring, stall, best = 1, 0, None
+        for _ in range(ITERATIONS):
+            bad, folded = failing(p, t, w)
+            count = int(bad.sum())
+            if best is None or count < best[0]:
+                best, stall = (count, p.copy(), w.copy()), 0
+            else:
+                stall += 1
+            if count == 0:
+                break
+            if stall >= STALL:
+                ring, stall = min(ring + 1, MAX_RING), 0
+            shading = bad & ~folded
+            if shading.any():
+                m = np.zeros(n, bool)
+                m[faces[shading].ravel()] = True
+                w[_dilate(adj, m, SHADE_RING)] = 1.0
+            crumple = bad & folded
+            if crumple.any():
+                m = np.zeros(n, bool)
+                m[faces[crumple].ravel()] = True
+                idx = np.flatnonzero(_dilate(adj, m, ring))
+                p[idx] = (1.0 - DAMP) * p[idx] + DAMP * (adj[idx] @ p)
+        count, p, w = best
+        return p - blend.lerp(t), w, count
+
+    zero_d, zero_w = np.zeros((n, 3)), np.zeros(n)
+    state = {0.0: (zero_d, zero_w), 1.0: (zero_d, zero_w)}
+    grid = np.linspace(0.0, 1.0, samples + 1)
+    half = samples // 2
+    left = 0
+    for k, prev in [(k, k - 1) for k in range(1, half + 1)] + [(k, k + 1) for k in range(samples - 1, half, -1)]:
+        d, w, c = solve(float(grid[k]), *state[float(grid[prev])])
+        state[float(grid[k])] = (d, w)
+        left += c
+
+    def interpolated(t, times):
+        j = min(max(int(np.searchsorted(times, t, side="right")) - 1, 0), len(times) - 2)
+        s = (t - times[j]) / (times[j + 1] - times[j])
+        (d0, w0), (d1, w1) = state[times[j]], state[times[j + 1]]
+        return (1.0 - s) * d0 + s * d1, (1.0 - s) * w0 + s * w1
+
+    refined, verified = 0, set()
+    for _ in range(ROUNDS):
+        times = sorted(state)
+        new = {}
+        for lo, hi in zip(times[:-1], times[1:]):
+            if (lo, hi) in verified or hi - lo < 2 * MIN_STEP:
+                continue
+            for q in (0.25, 0.5, 0.75):
+                t = lo + q * (hi - lo)
+                d, w = interpolated(t, times)
+                if failing(blend.lerp(t) + d, t, w, folds=False)[0].any():
+                    mid = 0.5 * (lo + hi)
+                    new[mid] = solve(mid, *interpolated(mid, times))[:2]
+                    break
+            else:
+                verified.add((lo, hi))
+        if not new:
+            break
+        state.update(new)
+        refined += len(new)
+    times = np.array(sorted(state))
+    offsets = np.array([state[t][0] for t in times])
+    weights = np.array([state[t][1] for t in times])
+    moving = ((np.abs(offsets).max(axis=(0, 2)) > 0) | (weights.max(axis=0) > 0))
+    diag = float(np.linalg.norm(np.vstack([a, b]).max(axis=0) - np.vstack([a, b]).min(axis=0)))
+    stats = {"flipped_faces": int(hot.sum()), "rows": int(moving.sum()), "samples": len(times), "refined": refined,
+             "left_at_samples": left,
+             "max_offset_pct": round(100.0 * float(np.linalg.norm(offsets, axis=2).max()) / max(diag, 1e-300), 3),
+             "time_ms": round(1e3 * (time.perf_counter() - t0), 1)}
+    return InbetweenPath(np.flatnonzero(moving), times, np.ascontiguousarray(offsets[:, moving]),
+                         np.ascontiguousarray(weights[:, moving]), stats)
