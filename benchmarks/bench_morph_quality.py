@@ -5,7 +5,8 @@
   and for comparison ``"interpolated"``); counted at the two keyframes and in every
   in-between frame, reporting those flipped in some in-between frame but at neither end (target 0);
   and, geometry only, the triangles that fold over during the morph (their orientation reversed against
-  their orientation at both ends); with and without the in-between correction
+  their orientation at both ends), and those that face against the in-between lattice's own vertex
+  normals (crumples) at neither end; with and without the in-between correction
   (``[timeline] untangle``, ``morph/inbetween.py``), and what the correction cost;
 * the jump at each swap (the keyframes show the original models): the largest distance between the
   original and its approximation (fit report, % of the diagonal), and the rendered difference at the
@@ -19,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -47,24 +49,34 @@ def face_normals(pos, faces) -> np.ndarray:
     return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
 
 
+def crumpled(pos, faces) -> np.ndarray:
+    """Triangles facing against their corners' area-weighted normals of the lattice itself."""
+    from morph.lattice import vertex_normals
+
+    return np.einsum("ij,ij->i", face_normals(pos, faces), vertex_normals(pos, faces)[faces].sum(axis=1)) < 0
+
+
 def flip_counts(fs, mode: str) -> None:
     """Prints the flipped and folded triangles of ``fs``'s frames, with its ``[timeline] normals`` mode."""
     from morph.animate import frame_state
 
     tl = fs.scene.timeline
-    ends, end_normals = [], []
+    ends, end_normals, end_crumpled = [], [], np.zeros(len(fs.faces), bool)
     for f in (tl.start, tl.last):
         pos, _, nor, _ = frame_state(fs, f)
         ends.append(flipped(pos, nor, fs.faces))
         end_normals.append(face_normals(pos, fs.faces))
+        end_crumpled |= crumpled(pos, fs.faces)
     at_ends = ends[0] | ends[1]
     during = np.zeros(len(fs.faces), bool)
     folded = np.zeros(len(fs.faces), bool)
+    crumples = np.zeros(len(fs.faces), bool)
     worst = 0
     for f in range(tl.start + 1, tl.last):
         pos, _, nor, _ = frame_state(fs, f)
         fl = flipped(pos, nor, fs.faces)
         during |= fl
+        crumples |= crumpled(pos, fs.faces)
         worst = max(worst, int(fl.sum()))
         g = face_normals(pos, fs.faces)
         folded |= (np.einsum("ij,ij->i", g, end_normals[0]) < 0) & (np.einsum("ij,ij->i", g, end_normals[1]) < 0)
@@ -72,7 +84,9 @@ def flip_counts(fs, mode: str) -> None:
           f"triceratops {int(ends[1].sum())}; in some in-between frame {int(during.sum())} (most in one frame {worst}); "
           f"flipped in between but at neither end: {int((during & ~at_ends).sum())} (target 0)")
     print(f"geometric folds: triangles whose orientation in some in-between frame is reversed against both "
-          f"ends' orientations (the lattice folding over during the morph): {int(folded.sum())}")
+          f"ends' orientations (the lattice folding over during the morph): {int(folded.sum())}; crumples: "
+          f"triangles facing against the lattice's own vertex normals in some in-between frame and at neither "
+          f"end (by either rule): {int((crumples & ~end_crumpled & ~at_ends).sum())}")
 
 
 def main() -> None:
@@ -85,13 +99,24 @@ def main() -> None:
         from morph.scene_file import load_scene
 
         fs = fit_scene(load_scene(scene))
-        for mode, untangle in (("blend", True), ("blend", False), ("interpolated", True), ("interpolated", False)):
-            print(f"[timeline] untangle = {str(untangle).lower()}:")
+        for mode, untangle in (("blend", True), ("blend", False), ("interpolated", False)):
+            print(f"[timeline] untangle = {str(untangle).lower()} (applied with blended normals only):")
             flip_counts(dataclasses.replace(fs, scene=dataclasses.replace(fs.scene, normals=mode, untangle=untangle)),
                         mode)
         for (track, segment), path in sorted(fs.player.paths.items()):
             if path is not None:
                 print(f"in-between correction of {fs.tracks[track].name!r}, segment {segment}: {path.stats}")
+        from morph.part_morph import TrackPlayer
+
+        us = np.linspace(0.0, 1.0, 200)
+        for label, kw in (("plain blend", {"untangle": False}), ("with the correction, interpolated", {"exact": False}),
+                          ("with the correction, checked per frame (the default)", {})):
+            player = TrackPlayer(fs.tracks, **kw)
+            player.state(0, 0.5)        # solves the correction once
+            t0 = time.perf_counter()
+            for u in us:
+                player.state(0, float(u))
+            print(f"interpolation, {label}: {1e3 * (time.perf_counter() - t0) / len(us):.2f} ms per frame")
         res = run_demo(scene, Path(tmp) / "demo")
         jumps = json.loads((Path(tmp) / "demo" / "swap_jumps.json").read_text())
         for k, j in sorted(jumps.items()):

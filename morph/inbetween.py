@@ -27,9 +27,22 @@ Samples are marched from each keyframe toward the middle, each starting from its
 correction, so that consecutive corrections are alike and their linear blend is itself untangled; an
 interval whose quarter points still fail gets its midpoint solved too (a few rounds). Only the rows
 that some sample moves or re-shades are kept, and a segment whose plain blend flips nothing at the
-probe times has no path at all, so it costs nothing per frame. Frames between the checked times are
-not guaranteed: duck -> triceratops has 0 such triangles in its 23 in-between frames, and 38
-at 12 of 399 evenly spaced times.
+probe times has no path at all, so it costs nothing per frame.
+
+The interpolated correction is not guaranteed between the checked times: duck -> triceratops leaves
+10 triangles flipped at 14 of 799 evenly spaced times (with 4 rounds of refinement: 47 at 23).
+Raising each sample's shading weights to its neighbours' (so that a raised weight holds across both
+intervals) made that worse (125 at 102): it turns shading toward normals the geometry crumples
+against. So each frame is checked at its own time (:meth:`InbetweenPath.exact`, about 3 ms for a
+64x128 lattice) and, where it fails, repaired there, starting from the interpolated correction: 1
+triangle at 1 of the 799 times is left. The repair depends only on the time and the path, never on
+which frames came before, so render nodes given different frame ranges agree.
+
+Measured on duck -> triceratops (``benchmarks/bench_morph_quality.py``, its 23 in-between frames):
+triangles flipped against their shading at neither end 316 -> 0; crumples (triangles facing against
+the in-between lattice's own vertex normals, at neither end) 250 -> 20; but triangles turned against
+both ends' orientations 115 -> 268, since the smoothing turns a crumpled triangle with the surface
+around it. 1644 of the 8194 points move, by at most 4.9% of the size; solved in about 3 s.
 
 Faces flipped at either keyframe are left alone (they are the fit's own, and the keyframes show the
 originals). Positions are in the part's local coordinates; the rule is the same in any frame.
@@ -38,7 +51,7 @@ originals). Positions are in the part's local coordinates; the rule is the same 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,8 +59,9 @@ from .lattice import face_incidence
 from .spherical import adjacency
 
 SAMPLES = 32            #: uniform part times per segment (before refinement)
-ROUNDS = 4              #: rounds of midpoint refinement
+ROUNDS = 8              #: rounds of midpoint refinement
 MIN_STEP = 1.0 / 1024   #: shortest interval refined
+CHECKS = (0.25, 0.5, 0.75)   #: where in each interval the blended correction is checked
 ITERATIONS = 60         #: repair iterations per sample
 DAMP = 0.5              #: share of the way to the neighbours' mean per smoothing step
 MAX_RING = 2            #: widest ring of neighbours smoothed around a crumple (3: 0 flips too, more folds)
@@ -67,6 +81,24 @@ class InbetweenPath:
     offsets: np.ndarray
     weights: np.ndarray
     stats: dict
+    repair: "_Repair | None" = field(default=None, repr=False)
+
+    def exact(self, t: float):
+        """Rows, offsets and weights at part time ``t``, checked: where the interpolated correction
+        still leaves a triangle flipped at ``t`` (between the checked times), the blend is repaired at
+        ``t`` itself, starting from it. The result depends on ``t`` and the path only, so any frame
+        comes out the same whichever frames a render node was given before."""
+        d, w = self.at(t)
+        if self.repair is None or not len(self.rows):
+            return self.rows, d, w
+        n = len(self.repair.blend.a)
+        full_d, full_w = np.zeros((n, 3)), np.zeros(n)
+        full_d[self.rows], full_w[self.rows] = d, w
+        if not self.repair.failing(self.repair.blend.lerp(t) + full_d, t, full_w, folds=False)[0].any():
+            return self.rows, d, w
+        full_d, full_w, _ = self.repair.solve(t, full_d, full_w)
+        rows = np.flatnonzero((full_d != 0).any(axis=1) | (full_w > 0))
+        return rows, full_d[rows], full_w[rows]
 
     def at(self, t: float):
         """Offsets and weights of ``rows`` at part time ``t`` (linear between the samples; arrays reused
@@ -132,39 +164,27 @@ def _dilate(adj, mask, rings):
     return mask
 
 
-def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath | None:
-    """The correction of the segment from lattice ``a`` (normals ``na``) to ``b`` (``nb``); ``None``
-    where the plain blend flips nothing at the probe times (``2 * samples - 1`` of them); a path with no
-    rows and ``stats["skipped"]`` where it flips more than ``MAX_SHARE`` of the triangles (lattices that
-    crumple that much are the fit's problem, and repairing them here would rework most of the lattice)."""
-    t0 = time.perf_counter()
-    faces = np.asarray(faces)
-    whole = _Blend(faces, a, b, na, nb)
-    ends = whole.tests(a, 0.0, folds=False)[0] | whole.tests(b, 1.0, folds=False)[0]
-    hot = np.zeros(len(faces), bool)
-    for t in np.linspace(0.0, 1.0, 2 * samples + 1)[1:-1]:
-        hot |= whole.tests(whole.lerp(t), t, folds=False)[0] & ~ends
-    if not hot.any():
-        return None
-    if hot.mean() > MAX_SHARE:      # the lattices themselves crumple: beyond a local repair
-        none = np.zeros(0, int)
-        return InbetweenPath(none, np.array([0.0, 1.0]), np.zeros((2, 0, 3)), np.zeros((2, 0)),
-                             {"flipped_faces": int(hot.sum()), "skipped": f"over {MAX_SHARE:.0%} of the triangles",
-                              "time_ms": round(1e3 * (time.perf_counter() - t0), 1)})
-    n = len(a)
-    adj = adjacency(faces, n)
-    blend = whole
+class _Repair:
+    """The repair of one blend at one time (module doc), and its test."""
 
-    def failing(p, t, w, folds=True):
-        flipped, folded = blend.tests(p, t, w, folds)
-        return flipped & ~ends, folded
+    def __init__(self, blend: _Blend, ends: np.ndarray):
+        self.blend, self.ends = blend, ends
+        self.adj = adjacency(blend.faces, len(blend.a))
 
-    def solve(t, d, w):
-        p = blend.lerp(t) + d
+    def failing(self, p, t, w, folds=True):
+        """Per face: flipped against the shading (and not at either end); folded against the own normals."""
+        flipped, folded = self.blend.tests(p, t, w, folds)
+        return flipped & ~self.ends, folded
+
+    def solve(self, t, d, w):
+        """Offsets and weights (whole lattice) that repair the blend at ``t``, from ``d`` and ``w``; and the
+        number of faces still failing."""
+        faces, adj, n = self.blend.faces, self.adj, len(self.blend.a)
+        p = self.blend.lerp(t) + d
         w = w.copy()
         ring, stall, best = 1, 0, None
         for _ in range(ITERATIONS):
-            bad, folded = failing(p, t, w)
+            bad, folded = self.failing(p, t, w)
             count = int(bad.sum())
             if best is None or count < best[0]:
                 best, stall = (count, p.copy(), w.copy()), 0
@@ -186,7 +206,30 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
                 idx = np.flatnonzero(_dilate(adj, m, ring))
                 p[idx] = (1.0 - DAMP) * p[idx] + DAMP * (adj[idx] @ p)
         count, p, w = best
-        return p - blend.lerp(t), w, count
+        return p - self.blend.lerp(t), w, count
+
+
+def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath | None:
+    """The correction of the segment from lattice ``a`` (normals ``na``) to ``b`` (``nb``); ``None``
+    where the plain blend flips nothing at the probe times (``2 * samples - 1`` of them); a path with no
+    rows and ``stats["skipped"]`` where it flips more than ``MAX_SHARE`` of the triangles (lattices that
+    crumple that much are the fit's problem, and repairing them here would rework most of the lattice)."""
+    t0 = time.perf_counter()
+    faces = np.asarray(faces)
+    whole = _Blend(faces, a, b, na, nb)
+    ends = whole.tests(a, 0.0, folds=False)[0] | whole.tests(b, 1.0, folds=False)[0]
+    hot = np.zeros(len(faces), bool)
+    for t in np.linspace(0.0, 1.0, 2 * samples + 1)[1:-1]:
+        hot |= whole.tests(whole.lerp(t), t, folds=False)[0] & ~ends
+    if not hot.any():
+        return None
+    if hot.mean() > MAX_SHARE:      # the lattices themselves crumple: beyond a local repair
+        none = np.zeros(0, int)
+        return InbetweenPath(none, np.array([0.0, 1.0]), np.zeros((2, 0, 3)), np.zeros((2, 0)),
+                             {"flipped_faces": int(hot.sum()), "skipped": f"over {MAX_SHARE:.0%} of the triangles",
+                              "time_ms": round(1e3 * (time.perf_counter() - t0), 1)})
+    repair = _Repair(whole, ends)
+    failing, solve, blend, n = repair.failing, repair.solve, whole, len(a)
 
     zero_d, zero_w = np.zeros((n, 3)), np.zeros(n)
     state = {0.0: (zero_d, zero_w), 1.0: (zero_d, zero_w)}
@@ -211,7 +254,7 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
         for lo, hi in zip(times[:-1], times[1:]):
             if (lo, hi) in verified or hi - lo < 2 * MIN_STEP:
                 continue
-            for q in (0.25, 0.5, 0.75):
+            for q in CHECKS:
                 t = lo + q * (hi - lo)
                 d, w = interpolated(t, times)
                 if failing(blend.lerp(t) + d, t, w, folds=False)[0].any():
@@ -234,4 +277,4 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
              "max_offset_pct": round(100.0 * float(np.linalg.norm(offsets, axis=2).max()) / max(diag, 1e-300), 3),
              "time_ms": round(1e3 * (time.perf_counter() - t0), 1)}
     return InbetweenPath(np.flatnonzero(moving), times, np.ascontiguousarray(offsets[:, moving]),
-                         np.ascontiguousarray(weights[:, moving]), stats)
+                         np.ascontiguousarray(weights[:, moving]), stats, repair)

@@ -84,9 +84,10 @@ class TrackPlayer:
     (a few microseconds per part), then the parts' arrays are filled. (Threads over the parts were
     slower here: each part's arrays are too small to pay for the hand-over.)"""
 
-    def __init__(self, tracks, untangle: bool = True):
+    def __init__(self, tracks, untangle: bool = True, exact: bool = True):
         self.tracks = list(tracks)
         self.untangle = untangle
+        self.exact = exact            # check each corrected frame and repair it at its own time
         self.paths: dict = {}                         # (track, segment) -> InbetweenPath or None
         self._shade = [None] * len(self.tracks)      # per track: (rows, weights) of the last state()
         sizes = [len(t.local[0]) for t in self.tracks]
@@ -174,9 +175,9 @@ class TrackPlayer:
             tmp4 += self.local4[i][a]
             path = self.path(i, a) if self.untangle else None
             if path is not None and len(path.rows):
-                offsets, weights = path.at(t)
-                tmp4[path.rows, :3] += offsets
-                self._shade[i] = (path.rows, weights)
+                rows, offsets, weights = path.exact(t) if self.exact else (path.rows, *path.at(t))
+                tmp4[rows, :3] += offsets
+                self._shade[i] = (rows, weights)
             np.matmul(tmp4, m, out=pos)
             np.multiply(dc, np.float32(t), out=col)
             col += self.colors[i][a]

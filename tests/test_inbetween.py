@@ -28,15 +28,15 @@ def _twisted_pair():
     return a, b, lattice_faces(ROWS, COLS)
 
 
-def _flipped_between(blend, path, ends, times):
+def _flipped_between(blend, path, ends, times, exact=False):
     out = np.zeros(len(ends), bool)
     for t in times:
         p, w = blend.lerp(t), None
         if path is not None:
-            d, wr = path.at(t)
-            p[path.rows] += d
+            rows, d, wr = path.exact(t) if exact else (path.rows, *path.at(t))
+            p[rows] += d
             w = np.zeros(len(p))
-            w[path.rows] = wr
+            w[rows] = wr
         out |= blend.tests(p, t, w, folds=False)[0] & ~ends
     return out
 
@@ -51,6 +51,14 @@ def test_the_correction_unfolds_a_twisted_blend_and_vanishes_at_the_keyframes():
     path = untangle_path(faces, a, b, a, b)
     assert path is not None and path.stats["left_at_samples"] == 0
     assert _flipped_between(blend, path, ends, times).sum() == 0
+    # checked at each frame's own time, a dense sweep stays untangled too, the same whatever came before
+    dense = np.linspace(0.0, 1.0, 601)[1:-1]
+    assert _flipped_between(blend, path, ends, dense, exact=True).sum() == 0
+    t = float(dense[123])
+    first = path.exact(t)
+    path.exact(float(dense[7]))
+    again = path.exact(t)
+    assert all(np.array_equal(x, y) for x, y in zip(first, again))
     for t in (0.0, 1.0):                        # zero at the keyframes
         d, w = path.at(t)
         assert not d.any() and not w.any()
