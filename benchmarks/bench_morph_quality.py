@@ -12,7 +12,10 @@
   original and its approximation (fit report, % of the diagonal), and the rendered difference at the
   swap (mean |RGB| and share of pixels off by more than 0.05, 256x192, 16 spp, same seed).
 
-    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_morph_quality.py
+    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_morph_quality.py [--picture PNG]
+
+``--picture`` also renders in-between frames 9, 13, 17 and 21 at 480x360, with the in-between
+correction (top row) and without it (bottom row), as one PNG.
 """
 
 from __future__ import annotations
@@ -89,8 +92,34 @@ def flip_counts(fs, mode: str) -> None:
           f"end (by either rule): {int((crumples & ~end_crumpled & ~at_ends).sum())}")
 
 
+def picture(path: Path, tmp: Path) -> None:
+    """The comparison PNG of the module doc."""
+    from PIL import Image
+
+    from render.preview import display_frames
+    from render.sequence import contact_sheet, frame_path, render_sequence
+
+    frames, images = [9, 13, 17, 21], []
+    for untangle in ("true", "false"):
+        d = tmp / f"untangle_{untangle}"
+        d.mkdir()
+        (d / "scene.toml").write_text(SCENE.replace("frames_per_segment = 24", f"frames_per_segment = 24\nuntangle = {untangle}")
+                                      .replace("width = 256\nheight = 192", "width = 480\nheight = 360"))
+        pattern = str(d / "frame.####.exr")
+        render_sequence(d / "scene.toml", pattern, ",".join(map(str, frames)))
+        images += display_frames([frame_path(pattern, f) for f in frames])
+    Image.fromarray(contact_sheet(images, columns=len(frames))).save(path)
+    print(f"frames {frames} with the correction (top) and without (bottom): {path}")
+
+
 def main() -> None:
+    import argparse
+
     from render.sequence import run_demo
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--picture", type=Path, help="also write the comparison PNG here")
+    args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
         scene = Path(tmp) / "duck_triceratops.toml"
@@ -124,6 +153,8 @@ def main() -> None:
                   f"{j['hausdorff_pct']:.2f}% of the diagonal; rendered difference {j['mean_abs_rgb']:.4f} mean |RGB|, "
                   f"{100 * j['pixels_over_0.05']:.1f}% of pixels by > 0.05")
         print(f"({res['frames']} frames rendered in {res['seconds']:.0f} s)")
+        if args.picture:
+            picture(args.picture, Path(tmp))
 
 
 if __name__ == "__main__":

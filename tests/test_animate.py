@@ -75,6 +75,7 @@ def test_animate_frame_subset_and_bad_input(tmp_path, assets, morph_cli):
         (None, None, SCENE.replace("easing = \"ease_in_out\"", "easing = \"bounce\""), "timeline.easing"),
         (None, None, SCENE.replace("hold = 2", "hold = 2\nspeed = 3"), "timeline.speed: unknown key"),
         (None, None, SCENE.replace("hold = 2", "hold = 2\nnormals = \"smooth\""), "timeline.normals"),
+        (None, None, SCENE.replace("hold = 2", "hold = 2\nuntangle = \"yes\""), "timeline.untangle"),
         (None, None, SCENE + "[keyframe.fit]\nrows = 8\n", "cannot be paired"),
         (None, None, SCENE.replace("Vase/Vase.obj", "Vase/Nope.obj"), "Nope.obj: no such file"),
     ]
