@@ -112,6 +112,26 @@ def picture(path: Path, tmp: Path) -> None:
     print(f"frames {frames} with the correction (top) and without (bottom): {path}")
 
 
+def worse_at_ends(fs) -> int:
+    """Triangles flipped at a keyframe that the in-between correction flips in a frame where the plain
+    blend does not (it must not)."""
+    from morph.animate import frame_state
+    from morph.part_morph import TrackPlayer
+
+    plain = TrackPlayer(fs.tracks, untangle=False)
+    tl = fs.scene.timeline
+    at_ends = np.zeros(len(fs.faces), bool)
+    for f in (tl.start, tl.last):
+        pos, _, nor, _ = frame_state(fs, f)
+        at_ends |= flipped(pos, nor, fs.faces)
+    worse = np.zeros(len(fs.faces), bool)
+    for f in range(tl.start + 1, tl.last):
+        pos, _, nor, ft = frame_state(fs, f)
+        p0, _, _ = plain.state(ft.segment, ft.u)
+        worse |= at_ends & flipped(pos, nor, fs.faces) & ~flipped(p0, plain.blend_geometric_normals(), fs.faces)
+    return int(worse.sum())
+
+
 def main() -> None:
     import argparse
 
@@ -132,6 +152,8 @@ def main() -> None:
             print(f"[timeline] untangle = {str(untangle).lower()} (applied with blended normals only):")
             flip_counts(dataclasses.replace(fs, scene=dataclasses.replace(fs.scene, normals=mode, untangle=untangle)),
                         mode)
+        print(f"triangles flipped at a keyframe that the correction flips where the plain blend does not: "
+              f"{worse_at_ends(fs)} (must be 0)")
         for (track, segment), path in sorted(fs.player.paths.items()):
             if path is not None:
                 print(f"in-between correction of {fs.tracks[track].name!r}, segment {segment}: {path.stats}")

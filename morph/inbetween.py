@@ -30,22 +30,23 @@ that some sample moves or re-shades are kept, and a segment whose plain blend fl
 probe times has no path at all, so it costs nothing per frame.
 
 The interpolated correction is not guaranteed between the checked times: duck -> triceratops leaves
-10 triangles flipped at 14 of 799 evenly spaced times (with 4 rounds of refinement: 47 at 23).
+10 triangles flipped at 11 of 799 evenly spaced times (with 4 rounds of refinement: 47 at 23).
 Raising each sample's shading weights to its neighbours' (so that a raised weight holds across both
 intervals) made that worse (125 at 102): it turns shading toward normals the geometry crumples
 against. So each frame is checked at its own time (:meth:`InbetweenPath.exact`, about 3 ms for a
-64x128 lattice) and, where it fails, repaired there, starting from the interpolated correction: 1
+64x128 lattice, against 0.1-0.2 ms for the interpolation itself) and, where it fails, repaired there, starting from the interpolated correction: 1
 triangle at 1 of the 799 times is left. The repair depends only on the time and the path, never on
 which frames came before, so render nodes given different frame ranges agree.
 
 Measured on duck -> triceratops (``benchmarks/bench_morph_quality.py``, its 23 in-between frames):
 triangles flipped against their shading at neither end 316 -> 0; crumples (triangles facing against
-the in-between lattice's own vertex normals, at neither end) 250 -> 20; but triangles turned against
-both ends' orientations 115 -> 268, since the smoothing turns a crumpled triangle with the surface
-around it. 1644 of the 8194 points move, by at most 4.9% of the size; solved in about 3 s.
+the in-between lattice's own vertex normals, at neither end) 250 -> 19; but triangles turned against
+both ends' orientations 115 -> 265, since the smoothing turns a crumpled triangle with the surface
+around it. 1659 of the 8194 points move, by at most 4.4% of the size; solved in about 4 s.
 
-Faces flipped at either keyframe are left alone (they are the fit's own, and the keyframes show the
-originals). Positions are in the part's local coordinates; the rule is the same in any frame.
+Faces flipped at either keyframe are the fit's own (the keyframes show the originals): they may stay
+flipped where the plain blend flips them too, but the correction must not flip them anywhere else (it
+did, for 11 of the triceratops' 140, seen as a dark patch on a foot, before this rule). Positions are in the part's local coordinates; the rule is the same in any frame.
 """
 
 from __future__ import annotations
@@ -170,11 +171,34 @@ class _Repair:
     def __init__(self, blend: _Blend, ends: np.ndarray):
         self.blend, self.ends = blend, ends
         self.adj = adjacency(blend.faces, len(blend.a))
+        # the plain blend's test of the faces flipped at an end needs only the faces around their corners
+        faces, n = blend.faces, len(blend.a)
+        corner = np.zeros(n, bool)
+        corner[faces[ends].ravel()] = True
+        around = corner[faces].any(axis=1)
+        used = np.unique(faces[around])
+        index = np.full(n, -1)
+        index[used] = np.arange(len(used))
+        self._end_blend = _Blend(index[faces[around]], blend.a[used], blend.b[used], blend.na[used], blend.nb[used])
+        self._end_faces = np.flatnonzero(ends[around])      # the end faces among those around
+        self._end_index = np.flatnonzero(ends)
 
-    def failing(self, p, t, w, folds=True):
-        """Per face: flipped against the shading (and not at either end); folded against the own normals."""
+    def allowed(self, t):
+        """The faces that may be flipped at ``t``: those flipped at either end that the plain blend
+        flips at ``t`` too (the correction must not flip the others)."""
+        out = np.zeros(len(self.ends), bool)
+        if len(self._end_index):
+            sub = self._end_blend
+            out[self._end_index] = sub.tests(sub.lerp(t), t, folds=False)[0][self._end_faces]
+        return out
+
+    def failing(self, p, t, w, folds=True, allowed=None):
+        """Per face: flipped against the shading (and not ``allowed``, by default :meth:`allowed`);
+        folded against the own normals."""
         flipped, folded = self.blend.tests(p, t, w, folds)
-        return flipped & ~self.ends, folded
+        if allowed is None:         # the plain blend's test only where a face flipped at an end is flipped
+            allowed = self.allowed(t) if (flipped & self.ends).any() else np.zeros_like(self.ends)
+        return flipped & ~allowed, folded
 
     def solve(self, t, d, w):
         """Offsets and weights (whole lattice) that repair the blend at ``t``, from ``d`` and ``w``; and the
@@ -182,9 +206,10 @@ class _Repair:
         faces, adj, n = self.blend.faces, self.adj, len(self.blend.a)
         p = self.blend.lerp(t) + d
         w = w.copy()
+        allowed = self.allowed(t)
         ring, stall, best = 1, 0, None
         for _ in range(ITERATIONS):
-            bad, folded = self.failing(p, t, w)
+            bad, folded = self.failing(p, t, w, allowed=allowed)
             count = int(bad.sum())
             if best is None or count < best[0]:
                 best, stall = (count, p.copy(), w.copy()), 0

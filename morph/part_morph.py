@@ -246,10 +246,11 @@ class TrackPlayer:
         return self.nor
 
 
-def tracks_state(tracks, segment: int, u: float):
+def tracks_state(tracks, segment: int, u: float, untangle: bool = False):
     """Concatenated positions (float64), colours and normals (float32) of all tracks at eased time ``u``
-    of ``segment`` (new arrays; :class:`TrackPlayer` reuses its own)."""
-    pos, col, nor = TrackPlayer(tracks).state(segment, u)
+    of ``segment`` (new arrays; :class:`TrackPlayer` reuses its own). The plain blend unless
+    ``untangle``: the in-between correction is solved per player, which is what frames should use."""
+    pos, col, nor = TrackPlayer(tracks, untangle=untangle).state(segment, u)
     return pos.copy(), col.copy(), nor.copy()
 
 
