@@ -61,6 +61,7 @@ from .spherical import adjacency
 
 SAMPLES = 32            #: uniform part times per segment (before refinement)
 ROUNDS = 8              #: rounds of midpoint refinement
+MAX_REFINED = 3 * SAMPLES   #: most samples the refinement adds
 MIN_STEP = 1.0 / 1024   #: shortest interval refined
 CHECKS = (0.25, 0.5, 0.75)   #: where in each interval the blended correction is checked
 ITERATIONS = 60         #: repair iterations per sample
@@ -260,11 +261,13 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
     state = {0.0: (zero_d, zero_w), 1.0: (zero_d, zero_w)}
     grid = np.linspace(0.0, 1.0, samples + 1)
     half = samples // 2
-    left = 0
+    left, unsolved = 0, set()      # samples the repair could not untangle: no use refining next to them
     for k, prev in [(k, k - 1) for k in range(1, half + 1)] + [(k, k + 1) for k in range(samples - 1, half, -1)]:
         d, w, c = solve(float(grid[k]), *state[float(grid[prev])])
         state[float(grid[k])] = (d, w)
         left += c
+        if c:
+            unsolved.add(float(grid[k]))
 
     def interpolated(t, times):
         j = min(max(int(np.searchsorted(times, t, side="right")) - 1, 0), len(times) - 2)
@@ -277,14 +280,19 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
         times = sorted(state)
         new = {}
         for lo, hi in zip(times[:-1], times[1:]):
-            if (lo, hi) in verified or hi - lo < 2 * MIN_STEP:
+            if (lo, hi) in verified or hi - lo < 2 * MIN_STEP or lo in unsolved or hi in unsolved:
                 continue
+            if refined + len(new) >= MAX_REFINED:
+                break
             for q in CHECKS:
                 t = lo + q * (hi - lo)
                 d, w = interpolated(t, times)
                 if failing(blend.lerp(t) + d, t, w, folds=False)[0].any():
                     mid = 0.5 * (lo + hi)
-                    new[mid] = solve(mid, *interpolated(mid, times))[:2]
+                    d, w, c = solve(mid, *interpolated(mid, times))
+                    new[mid] = (d, w)
+                    if c:
+                        unsolved.add(mid)
                     break
             else:
                 verified.add((lo, hi))
@@ -298,7 +306,7 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
     moving = ((np.abs(offsets).max(axis=(0, 2)) > 0) | (weights.max(axis=0) > 0))
     diag = float(np.linalg.norm(np.vstack([a, b]).max(axis=0) - np.vstack([a, b]).min(axis=0)))
     stats = {"flipped_faces": int(hot.sum()), "rows": int(moving.sum()), "samples": len(times), "refined": refined,
-             "left_at_samples": left,
+             "left_at_samples": left, "unsolved_samples": len(unsolved),
              "max_offset_pct": round(100.0 * float(np.linalg.norm(offsets, axis=2).max()) / max(diag, 1e-300), 3),
              "time_ms": round(1e3 * (time.perf_counter() - t0), 1)}
     return InbetweenPath(np.flatnonzero(moving), times, np.ascontiguousarray(offsets[:, moving]),
