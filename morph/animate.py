@@ -44,12 +44,14 @@ class FittedScene:
     meshes: tuple = ()     # the source models as fitted (after yaw), for swapping in the originals
     tracks: tuple = ()     # PartTrack per canonical part (morph.part_morph)
     textures: tuple = ()   # texture morph: linear (h, w, 3) per keyframe in the lattice's layout
+    cache_dir: Path | None = None   # fits' cache folder, also for the in-between corrections
 
     @cached_property
     def player(self):
         from .part_morph import TrackPlayer
         # the correction is solved against the blended shading normals (morph/inbetween.py)
-        return TrackPlayer(self.tracks, untangle=self.scene.untangle and self.scene.normals == "blend")
+        return TrackPlayer(self.tracks, untangle=self.scene.untangle and self.scene.normals == "blend",
+                           cache_dir=self.cache_dir)
 
 
 def progress(msg: str) -> None:
@@ -161,7 +163,8 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
 
     With ``cache_dir`` (and no reports), each fitted lattice is kept there as a lattice file named by
     :func:`fit_key`, and later runs load it instead of fitting again: the chunks of a farm job fit
-    once between them. A fit is deterministic, so a cached lattice is the one a fit would give.
+    once between them. A fit is deterministic, so a cached lattice is the one a fit would give. The
+    player keeps its in-between corrections there too (:func:`morph.inbetween.cached_path`).
     ``stop()`` is called between fits (a farm's SIGTERM lands there)."""
     from dataclasses import replace
 
@@ -324,7 +327,8 @@ def fit_scene(scene: Scene, report_dir: Path | None = None, cache_dir: Path | No
             lat = next(iter(here.values()))
             textures.append(resample_texture(meshes[k], lat.positions, lat.rows, lat.cols, size, max(size // 2, 1)))
             progress(f"[texture {k + 1}/{len(lattices)}] {scene.meshes[k].name}: {size}x{max(size // 2, 1)} texels")
-    return FittedScene(scene, tuple(keys), faces, tuple(reports), tuple(meshes), tuple(tracks), tuple(textures))
+    return FittedScene(scene, tuple(keys), faces, tuple(reports), tuple(meshes), tuple(tracks), tuple(textures),
+                       None if cache_dir is None else Path(cache_dir))
 
 
 def texture_state(fs: FittedScene, frame: int):
@@ -354,9 +358,9 @@ def _report_paths(fs: FittedScene) -> None:
             progress(f"warning: {where}: not applied: the plain blend flips {st['flipped_faces']} triangles "
                      f"({st['skipped']}; the fitted lattices crumple, see their fit reports)")
         else:
+            how = "cached" if st.get("cached") else f"{st['time_ms'] / 1e3:.1f} s"
             progress(f"{where}: {st['flipped_faces']} triangles folded by the plain blend, {st['rows']} points "
-                     f"corrected (at most {st['max_offset_pct']}% of the size), {st['samples']} samples, "
-                     f"{st['time_ms'] / 1e3:.1f} s")
+                     f"corrected (at most {st['max_offset_pct']}% of the size), {st['samples']} samples, {how}")
 
 
 def frame_state(fs: FittedScene, frame: int):

@@ -51,11 +51,15 @@ did, for 11 of the triceratops' 140, seen as a dark patch on a foot, before this
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .lattice import face_incidence
 from .spherical import adjacency
 
@@ -70,6 +74,7 @@ MAX_RING = 2            #: widest ring of neighbours smoothed around a crumple (
 SHADE_RING = 1          #: rings around a shading mismatch whose weight is raised
 STALL = 4               #: iterations without progress before the ring widens
 MAX_SHARE = 0.05        #: beyond this share of triangles flipped by the plain blend, no correction
+CACHE_VERSION = 1       #: of the cached corrections' files (:func:`cached_path`)
 
 
 @dataclass(frozen=True)
@@ -311,3 +316,56 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
              "time_ms": round(1e3 * (time.perf_counter() - t0), 1)}
     return InbetweenPath(np.flatnonzero(moving), times, np.ascontiguousarray(offsets[:, moving]),
                          np.ascontiguousarray(weights[:, moving]), stats, repair)
+
+
+def path_key(faces, a, b, na, nb) -> str:
+    """What a segment's correction depends on, hashed: the two lattices, their normals, the faces and
+    this module's settings."""
+    h = hashlib.sha256(json.dumps([CACHE_VERSION, SAMPLES, ROUNDS, MAX_REFINED, MIN_STEP, list(CHECKS), ITERATIONS,
+                                   DAMP, MAX_RING, SHADE_RING, STALL, MAX_SHARE]).encode())
+    for x in (faces, a, b, na, nb):
+        x = np.ascontiguousarray(x)
+        h.update(f"{x.dtype.str}{x.shape}".encode())
+        h.update(x.tobytes())
+    return h.hexdigest()
+
+
+def cached_path(cache_dir, faces, a, b, na, nb) -> InbetweenPath | None:
+    """:func:`untangle_path`, kept in ``cache_dir`` (``inbetween-KEY.npz``) so that render nodes sharing
+    the folder solve each segment once; a damaged entry is solved again. No ``cache_dir``: no cache."""
+    if cache_dir is None:
+        return untangle_path(faces, a, b, na, nb)
+    file = Path(cache_dir) / f"inbetween-{path_key(faces, a, b, na, nb)[:32]}.npz"
+    if file.is_file():
+        try:
+            return _load(file, faces, a, b, na, nb)
+        except Exception:          # noqa: BLE001 (a damaged or foreign file is solved again)
+            pass
+    path = untangle_path(faces, a, b, na, nb)
+    file.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            if path is None:
+                np.savez(fh, meta=np.array(json.dumps({"none": True})))
+            else:
+                np.savez(fh, meta=np.array(json.dumps({"stats": path.stats})), rows=path.rows, times=path.times,
+                         offsets=path.offsets, weights=path.weights)
+
+    atomic_write(file, write)
+    return path
+
+
+def _load(file: Path, faces, a, b, na, nb) -> InbetweenPath | None:
+    with np.load(file) as z:
+        meta = json.loads(str(z["meta"]))
+        if meta.get("none"):
+            return None
+        rows, times, offsets, weights = (np.asarray(z[k]) for k in ("rows", "times", "offsets", "weights"))
+    if offsets.shape != (len(times), len(rows), 3) or weights.shape != (len(times), len(rows)):
+        raise ValueError(f"{file}: inconsistent arrays")
+    repair = None
+    if len(rows):
+        blend = _Blend(np.asarray(faces), a, b, na, nb)
+        repair = _Repair(blend, blend.tests(a, 0.0, folds=False)[0] | blend.tests(b, 1.0, folds=False)[0])
+    return InbetweenPath(rows, times, offsets, weights, {**meta["stats"], "cached": True}, repair)

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .inbetween import untangle_path
+from .inbetween import cached_path
 from .lattice import face_incidence
 from .parts import PartFrame, blend_frames, quat_from_matrix
 
@@ -84,9 +84,10 @@ class TrackPlayer:
     (a few microseconds per part), then the parts' arrays are filled. (Threads over the parts were
     slower here: each part's arrays are too small to pay for the hand-over.)"""
 
-    def __init__(self, tracks, untangle: bool = True, exact: bool = True):
+    def __init__(self, tracks, untangle: bool = True, exact: bool = True, cache_dir=None):
         self.tracks = list(tracks)
         self.untangle = untangle
+        self.cache_dir = cache_dir    # where solved in-between corrections are kept (morph.inbetween.cached_path)
         self.exact = exact            # check each corrected frame and repair it at its own time
         self.paths: dict = {}                         # (track, segment) -> InbetweenPath or None
         self._shade = [None] * len(self.tracks)      # per track: (rows, weights) of the last state()
@@ -206,7 +207,7 @@ class TrackPlayer:
             if not (tr.present[segment] and tr.present[segment + 1]):
                 self.paths[key] = None
                 return None
-            self.paths[key] = untangle_path(tr.faces, tr.local[segment], tr.local[segment + 1],
+            self.paths[key] = cached_path(self.cache_dir, tr.faces, tr.local[segment], tr.local[segment + 1],
                                             tr.normals[segment], tr.normals[segment + 1])
         return self.paths[key]
 

@@ -5,8 +5,10 @@ stretched passes it through a degenerate shape (the blend of the identity and th
 at some time), so the plain blend flips triangles at neither end."""
 
 import numpy as np
+import pytest
 
-from morph.inbetween import _Blend, untangle_path
+import morph.inbetween as inbetween
+from morph.inbetween import _Blend, cached_path, untangle_path
 from morph.lattice import lattice_faces, unit_points
 from morph.part_morph import PartTrack, TrackPlayer
 from morph.parts import PartFrame
@@ -87,3 +89,26 @@ def test_the_player_applies_the_correction_between_keyframes_only():
     # shading: mid-morph the player's normals turn toward the lattice's own where the path raises them
     nor = fixed.blend_geometric_normals()
     assert np.isfinite(nor).all() and np.allclose(np.linalg.norm(nor, axis=1), 1.0, atol=1e-5)
+
+
+def test_a_solved_correction_is_kept_for_the_next_render_node(tmp_path, monkeypatch):
+    a, b, faces = _twisted_pair()
+    first = cached_path(tmp_path, faces, a, b, a, b)
+    files = list(tmp_path.glob("inbetween-*.npz"))
+    assert len(files) == 1
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("solved again")
+
+    monkeypatch.setattr(inbetween, "untangle_path", no_solve)
+    again = cached_path(tmp_path, faces, a, b, a, b)
+    assert again.stats["cached"] and np.array_equal(again.rows, first.rows)
+    assert np.array_equal(again.offsets, first.offsets) and np.array_equal(again.times, first.times)
+    t = 0.437
+    assert all(np.array_equal(x, y) for x, y in zip(again.exact(t), first.exact(t)))
+    # other lattices are another entry; a damaged entry is solved again
+    with pytest.raises(AssertionError, match="solved again"):
+        cached_path(tmp_path, faces, a, 1.01 * b, a, b)
+    files[0].write_bytes(b"not an npz")
+    with pytest.raises(AssertionError, match="solved again"):
+        cached_path(tmp_path, faces, a, b, a, b)
