@@ -132,6 +132,29 @@ def worse_at_ends(fs) -> int:
     return int(worse.sum())
 
 
+def extra_motion(fs) -> None:
+    """Prints how much the in-between correction adds to the points' motion from frame to frame (the
+    largest difference between a point's step with and without it, % of the diagonal), beside the plain
+    blend's own largest step."""
+    from morph.animate import frame_state
+    from morph.part_morph import TrackPlayer
+
+    plain = TrackPlayer(fs.tracks, untangle=False)
+    tl = fs.scene.timeline
+    worst, at, own, before = 0.0, None, 0.0, None
+    for f in range(tl.start, tl.last + 1):
+        pos, _, _, ft = frame_state(fs, f)
+        p0 = plain.state(ft.segment, ft.u)[0].copy()
+        if before is not None:
+            extra = float(np.linalg.norm((pos - before[0]) - (p0 - before[1]), axis=1).max())
+            own = max(own, float(np.linalg.norm(p0 - before[1], axis=1).max()))
+            if extra > worst:
+                worst, at = extra, f
+        before = (pos, p0)
+    print(f"motion the correction adds from one frame to the next: at most {100 * worst:.2f}% of the diagonal "
+          f"(frame {at}); the plain blend's own largest step: {100 * own:.2f}%")
+
+
 def main() -> None:
     import argparse
 
@@ -154,6 +177,7 @@ def main() -> None:
                         mode)
         print(f"triangles flipped at a keyframe that the correction flips where the plain blend does not: "
               f"{worse_at_ends(fs)} (must be 0)")
+        extra_motion(fs)
         for (track, segment), path in sorted(fs.player.paths.items()):
             if path is not None:
                 print(f"in-between correction of {fs.tracks[track].name!r}, segment {segment}: {path.stats}")
