@@ -64,10 +64,11 @@ def main() -> None:
             t0 = time.perf_counter()
             player.state(0, 0.5)            # solves the segment's in-between corrections (once)
             if untangle:
-                solved = [p.stats for p in player.paths.values() if p is not None]
+                stats = [p.stats for p in player.paths.values() if p is not None]
+                solved = [s for s in stats if "skipped" not in s]
                 print(f"in-between corrections (timeline.untangle, once per segment): {time.perf_counter() - t0:.2f} s; "
-                      f"{len(solved)} of {len(fs.tracks)} parts need one, moving "
-                      f"{sum(s['rows'] for s in solved)} points")
+                      f"{len(solved)} of {len(fs.tracks)} parts have one, moving {sum(s['rows'] for s in solved)} "
+                      f"points; {len(stats) - len(solved)} skipped (the plain blend flips over 5% of their triangles)")
             for _ in range(20):
                 player.state(0, 0.5)
             runs = []

@@ -44,6 +44,15 @@ the in-between lattice's own vertex normals, at neither end) 250 -> 19; but tria
 both ends' orientations 115 -> 265, since the smoothing turns a crumpled triangle with the surface
 around it. 1659 of the 8194 points move, by at most 4.4% of the size; solved in about 4 s.
 
+What it costs in motion: the points move by up to 3.9% of the diagonal more from one frame to the next
+than the plain blend's own largest step (1.9%). The worst is frame 23 of 25: the crumples that form
+just before the triceratops need a large correction, and it must be gone by the keyframe. The next
+worst, 3.5% at frame 14, is where the two marches meet. Smoothing the correction in time took this
+to 1.4% but left 55-66 flipped triangles, and repairing those per frame brought the jumps back (4.3%).
+Shading such crumples with the source's normals instead of smoothing them left 20 flipped
+triangles. A path that is untangled and smooth in time, solved over all samples at once with a
+penalty on velocity, is not built.
+
 Faces flipped at either keyframe are the fit's own (the keyframes show the originals): they may stay
 flipped where the plain blend flips them too, but the correction must not flip them anywhere else (it
 did, for 11 of the triceratops' 140, seen as a dark patch on a foot, before this rule). Positions are in the part's local coordinates; the rule is the same in any frame.
