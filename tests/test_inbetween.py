@@ -57,7 +57,7 @@ def test_the_correction_unfolds_a_twisted_blend_and_vanishes_at_the_keyframes():
     dense = np.linspace(0.0, 1.0, 601)[1:-1]
     assert _flipped_between(blend, path, ends, dense, exact=True).sum() == 0
     t = float(dense[123])
-    first = path.exact(t)
+    first = [np.copy(x) for x in path.exact(t)]       # (the path reuses its output arrays)
     path.exact(float(dense[7]))
     again = path.exact(t)
     assert all(np.array_equal(x, y) for x, y in zip(first, again))
