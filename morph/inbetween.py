@@ -70,7 +70,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .lattice import face_incidence
-from .spherical import adjacency
+from .spherical import adjacency, dilate, normalise
 
 SAMPLES = 32            #: uniform part times per segment (before refinement)
 ROUNDS = 8              #: rounds of midpoint refinement
@@ -84,6 +84,12 @@ SHADE_RING = 1          #: rings around a shading mismatch whose weight is raise
 STALL = 4               #: iterations without progress before the ring widens
 MAX_SHARE = 0.05        #: beyond this share of triangles flipped by the plain blend, no correction
 CACHE_VERSION = 1       #: of the cached corrections' files (:func:`cached_path`)
+
+
+def _bracket(times, t: float) -> tuple[int, float]:
+    """The interval ``j`` of the sorted sample ``times`` that holds ``t``, and ``t``'s share of it."""
+    j = min(max(int(np.searchsorted(times, t, side="right")) - 1, 0), len(times) - 2)
+    return j, (t - times[j]) / (times[j + 1] - times[j])
 
 
 @dataclass(frozen=True)
@@ -119,9 +125,7 @@ class InbetweenPath:
     def at(self, t: float):
         """Offsets and weights of ``rows`` at part time ``t`` (linear between the samples; arrays reused
         from call to call)."""
-        j = int(np.searchsorted(self.times, t, side="right")) - 1
-        j = min(max(j, 0), len(self.times) - 2)
-        s = (t - self.times[j]) / (self.times[j + 1] - self.times[j])
+        j, s = _bracket(self.times, t)
         d, w = self._out
         np.subtract(self.offsets[j + 1], self.offsets[j], out=d)
         d *= s
@@ -140,10 +144,6 @@ class InbetweenPath:
         return out
 
 
-def _unit(x):
-    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
-
-
 class _Blend:
     """The renderer's flipped rule on (a sub-mesh of) the blend of lattices ``a`` and ``b``."""
 
@@ -156,28 +156,26 @@ class _Blend:
     def lerp(self, t):
         return (1.0 - t) * self.a + t * self.b
 
+    def end_flips(self):
+        """The faces flipped at either keyframe (shaded by its own normals there)."""
+        return self.tests(self.a, 0.0, folds=False)[0] | self.tests(self.b, 1.0, folds=False)[0]
+
     def tests(self, p, t, w=None, folds=True):
         """Per face: flipped against the shading normals, and (``folds``) folded against the lattice's
         own vertex normals."""
         f0, f1, f2 = self.corners
         p0 = p[f0]
         g = np.cross(p[f1] - p0, p[f2] - p0)
-        own = _unit(self.inc @ g)
+        own = normalise(self.inc @ g)
         blend = np.full((len(p), 1), np.sin(np.pi * t) ** 2)
         if w is not None:
             np.maximum(blend, w[:, None], out=blend)
-        shade = (1.0 - blend) * _unit((1.0 - t) * self.na + t * self.nb) + blend * own
-        shade = _unit(shade)
+        shade = (1.0 - blend) * normalise((1.0 - t) * self.na + t * self.nb) + blend * own
+        shade = normalise(shade)
         flipped = np.einsum("ij,ij->i", g, shade[f0] + shade[f1] + shade[f2]) < 0
         if not folds:
             return flipped, None
         return flipped, np.einsum("ij,ij->i", g, own[f0] + own[f1] + own[f2]) < 0
-
-
-def _dilate(adj, mask, rings):
-    for _ in range(rings):
-        mask = (adj @ mask.astype(np.float64)) > 0
-    return mask
 
 
 class _Repair:
@@ -238,28 +236,28 @@ class _Repair:
             if shading.any():
                 m = np.zeros(n, bool)
                 m[faces[shading].ravel()] = True
-                w[_dilate(adj, m, SHADE_RING)] = 1.0
+                w[dilate(adj, m, SHADE_RING)] = 1.0
             crumple = bad & folded
             if crumple.any():
                 m = np.zeros(n, bool)
                 m[faces[crumple].ravel()] = True
-                idx = np.flatnonzero(_dilate(adj, m, ring))
+                idx = np.flatnonzero(dilate(adj, m, ring))
                 p[idx] = (1.0 - DAMP) * p[idx] + DAMP * (adj[idx] @ p)
         count, p, w = best
         return p - self.blend.lerp(t), w, count
 
 
-def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath | None:
+def untangle_path(faces, a, b, na, nb) -> InbetweenPath | None:
     """The correction of the segment from lattice ``a`` (normals ``na``) to ``b`` (``nb``); ``None``
-    where the plain blend flips nothing at the probe times (``2 * samples - 1`` of them); a path with no
+    where the plain blend flips nothing at the probe times (``2 * SAMPLES - 1`` of them); a path with no
     rows and ``stats["skipped"]`` where it flips more than ``MAX_SHARE`` of the triangles (lattices that
     crumple that much are the fit's problem, and repairing them here would rework most of the lattice)."""
     t0 = time.perf_counter()
     faces = np.asarray(faces)
     whole = _Blend(faces, a, b, na, nb)
-    ends = whole.tests(a, 0.0, folds=False)[0] | whole.tests(b, 1.0, folds=False)[0]
+    ends = whole.end_flips()
     hot = np.zeros(len(faces), bool)
-    for t in np.linspace(0.0, 1.0, 2 * samples + 1)[1:-1]:
+    for t in np.linspace(0.0, 1.0, 2 * SAMPLES + 1)[1:-1]:
         hot |= whole.tests(whole.lerp(t), t, folds=False)[0] & ~ends
     if not hot.any():
         return None
@@ -269,14 +267,14 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
                              {"flipped_faces": int(hot.sum()), "skipped": f"over {MAX_SHARE:.0%} of the triangles",
                               "time_ms": round(1e3 * (time.perf_counter() - t0), 1)})
     repair = _Repair(whole, ends)
-    failing, solve, blend, n = repair.failing, repair.solve, whole, len(a)
+    failing, solve, n = repair.failing, repair.solve, len(a)
 
     zero_d, zero_w = np.zeros((n, 3)), np.zeros(n)
     state = {0.0: (zero_d, zero_w), 1.0: (zero_d, zero_w)}
-    grid = np.linspace(0.0, 1.0, samples + 1)
-    half = samples // 2
+    grid = np.linspace(0.0, 1.0, SAMPLES + 1)
+    half = SAMPLES // 2
     left, unsolved = 0, set()      # samples the repair could not untangle: no use refining next to them
-    for k, prev in [(k, k - 1) for k in range(1, half + 1)] + [(k, k + 1) for k in range(samples - 1, half, -1)]:
+    for k, prev in [(k, k - 1) for k in range(1, half + 1)] + [(k, k + 1) for k in range(SAMPLES - 1, half, -1)]:
         d, w, c = solve(float(grid[k]), *state[float(grid[prev])])
         state[float(grid[k])] = (d, w)
         left += c
@@ -284,8 +282,7 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
             unsolved.add(float(grid[k]))
 
     def interpolated(t, times):
-        j = min(max(int(np.searchsorted(times, t, side="right")) - 1, 0), len(times) - 2)
-        s = (t - times[j]) / (times[j + 1] - times[j])
+        j, s = _bracket(times, t)
         (d0, w0), (d1, w1) = state[times[j]], state[times[j + 1]]
         return (1.0 - s) * d0 + s * d1, (1.0 - s) * w0 + s * w1
 
@@ -301,7 +298,7 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
             for q in CHECKS:
                 t = lo + q * (hi - lo)
                 d, w = interpolated(t, times)
-                if failing(blend.lerp(t) + d, t, w, folds=False)[0].any():
+                if failing(whole.lerp(t) + d, t, w, folds=False)[0].any():
                     mid = 0.5 * (lo + hi)
                     d, w, c = solve(mid, *interpolated(mid, times))
                     new[mid] = (d, w)
@@ -317,7 +314,7 @@ def untangle_path(faces, a, b, na, nb, samples: int = SAMPLES) -> InbetweenPath 
     times = np.array(sorted(state))
     offsets = np.array([state[t][0] for t in times])
     weights = np.array([state[t][1] for t in times])
-    moving = ((np.abs(offsets).max(axis=(0, 2)) > 0) | (weights.max(axis=0) > 0))
+    moving = (np.abs(offsets).max(axis=(0, 2)) > 0) | (weights.max(axis=0) > 0)
     diag = float(np.linalg.norm(np.vstack([a, b]).max(axis=0) - np.vstack([a, b]).min(axis=0)))
     stats = {"flipped_faces": int(hot.sum()), "rows": int(moving.sum()), "samples": len(times), "refined": refined,
              "left_at_samples": left, "unsolved_samples": len(unsolved),
@@ -376,5 +373,5 @@ def _load(file: Path, faces, a, b, na, nb) -> InbetweenPath | None:
     repair = None
     if len(rows):
         blend = _Blend(np.asarray(faces), a, b, na, nb)
-        repair = _Repair(blend, blend.tests(a, 0.0, folds=False)[0] | blend.tests(b, 1.0, folds=False)[0])
+        repair = _Repair(blend, blend.end_flips())
     return InbetweenPath(rows, times, offsets, weights, {**meta["stats"], "cached": True}, repair)

@@ -329,8 +329,7 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
     region = np.zeros(len(qr), dtype=bool)
     region[faces[flipped_faces(out, faces, closest, mesh)].ravel()] = True
     adj = spherical.adjacency(faces, len(qr))
-    for _ in range(LOCAL_RELAX_RINGS):
-        region |= (adj @ region.astype(np.float64)) > 0
+    region = spherical.dilate(adj, region, LOCAL_RELAX_RINGS)
     share = float(region.mean())
     mend["local_relax"] = {"points_share": share, "kept": False}
     if share > LOCAL_RELAX_MAX_SHARE:

@@ -177,6 +177,14 @@ def adjacency(f: np.ndarray, n: int):
     return (diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a).tocsr()
 
 
+def dilate(adj, mask: np.ndarray, rings: int) -> np.ndarray:
+    """``mask`` (per vertex) grown by ``rings`` rings of neighbours over the adjacency ``adj``."""
+    mask = np.asarray(mask, dtype=bool)
+    for _ in range(rings):
+        mask = mask | ((adj @ mask.astype(np.float64)) > 0)
+    return mask
+
+
 def untangle(s: np.ndarray, f: np.ndarray, adj, allowed: np.ndarray, passes: int = 30):
     """Unfold the faces of the spherical map ``s`` folded beyond ``allowed`` by moving their corners (and,
     if needed, their neighbours) to their neighbours' mean; ``None`` if some stay folded."""
