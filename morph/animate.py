@@ -345,15 +345,9 @@ def texture_state(fs: FittedScene, frame: int):
 
 def _report_paths(fs: FittedScene) -> None:
     """One progress line per in-between correction the player has just solved (morph/inbetween.py)."""
-    player = fs.player
-    told = player.__dict__.setdefault("reported", set())
-    for (i, segment), path in player.paths.items():
-        if (i, segment) in told:
-            continue
-        told.add((i, segment))
-        if path is None:
-            continue
-        st, where = path.stats, f"in-between correction, part {fs.tracks[i].name!r}, segment {segment + 1}"
+    for i, segment in fs.player.take_solved():
+        st = fs.player.paths[(i, segment)].stats
+        where = f"in-between correction, part {fs.tracks[i].name!r}, segment {segment + 1}"
         if "skipped" in st:
             progress(f"warning: {where}: not applied: the plain blend flips {st['flipped_faces']} triangles "
                      f"({st['skipped']}; the fitted lattices crumple, see their fit reports)")

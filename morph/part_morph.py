@@ -90,6 +90,7 @@ class TrackPlayer:
         self.cache_dir = cache_dir    # where solved in-between corrections are kept (morph.inbetween.cached_path)
         self.exact = exact            # check each corrected frame and repair it at its own time
         self.paths: dict = {}                         # (track, segment) -> InbetweenPath or None
+        self._solved: list = []                       # keys of paths solved since take_solved()
         self._shade = [None] * len(self.tracks)      # per track: (rows, weights) of the last state()
         sizes = [len(t.local[0]) for t in self.tracks]
         self.slices = [slice(o, o + n) for o, n in zip(np.cumsum([0] + sizes[:-1]), sizes)]
@@ -209,7 +210,14 @@ class TrackPlayer:
                 return None
             self.paths[key] = cached_path(self.cache_dir, tr.faces, tr.local[segment], tr.local[segment + 1],
                                             tr.normals[segment], tr.normals[segment + 1])
+            if self.paths[key] is not None:
+                self._solved.append(key)
         return self.paths[key]
+
+    def take_solved(self) -> list:
+        """The ``(track, segment)`` keys of the corrections solved (or loaded) since the last call."""
+        out, self._solved = self._solved, []
+        return out
 
     def state(self, segment: int, u: float):
         cache: dict = {}
