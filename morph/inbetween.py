@@ -19,9 +19,11 @@ normal points against the mean of its corners' shading normals, those of ``[time
 * a triangle that agrees with the lattice's own vertex normals but not with the blended source normals
   (near a keyframe, where shading still follows the source) gets its corners' shading turned fully to
   the lattice's own normals (a per-vertex weight that raises the ``sin^2(pi t)`` blend);
-* a triangle that folds against the lattice's own normals (a crumple of the geometry) has its corners,
-  and ``ring`` rings around them, moved half-way to their neighbours' mean (umbrella smoothing), the
-  ring widening when the count stalls.
+* a triangle that folds against the lattice's own normals (a crumple of the geometry) has its three
+  corners moved by the least that unfolds it: its signed area along its corners' shading normal is
+  a quadratic in the corners, and each step projects the corners onto the bound ``2 x area >= MARGIN x
+  mean squared edge`` along its gradient (the constraint projection of position-based dynamics,
+  Mueller et al. 2007), a corner shared by several crumples taking the mean of their steps.
 
 Samples are marched from each keyframe toward the middle, each starting from its neighbour's
 correction, so that consecutive corrections are alike and their linear blend is itself untangled; an
@@ -29,33 +31,34 @@ interval whose quarter points still fail gets its midpoint solved too (a few rou
 that some sample moves or re-shades are kept, and a segment whose plain blend flips nothing at the
 probe times has no path at all, so it costs nothing per frame.
 
+The crumples were first smoothed instead (their corners and up to two rings around them moved toward
+their neighbours' mean until unfolded). That untangled the same frames but moved 1659 points by up
+to 4.4% of the diagonal, and since a large correction must still be gone by the keyframe, it added up
+to 3.9% of the diagonal to a point's motion from one frame to the next (frame 23 of 25), twice the plain
+blend's own largest step (1.9%); smoothing that correction in time left 55-66 triangles flipped. The
+projection moves 848 points by at most 1.06% and adds at most 1.18% per frame (at frame 14, where the
+two marches meet), below the plain blend's own step; triangles folded against both ends' orientations
+fell from 115 (plain) to 94 where smoothing had raised them to 265, and the triangles around the
+moved points are no thinner than in the plain blend (over the 23 frames, 4.45% of them have a minimum
+angle under 2 degrees, against 4.46%). The
+triceratops -> LeePerrySmith segment of the demo, which smoothing left at 14 flipped triangles over
+47 frames (9 samples unsolved), goes to 0.
+
 The interpolated correction is not guaranteed between the checked times: duck -> triceratops leaves
-10 triangles flipped at 11 of 799 evenly spaced times (with 4 rounds of refinement: 47 at 23).
-Raising each sample's shading weights to its neighbours' (so that a raised weight holds across both
-intervals) made that worse (125 at 102): it turns shading toward normals the geometry crumples
-against. So each frame is checked at its own time (:meth:`InbetweenPath.exact`, about 3 ms for a
-64x128 lattice, against 0.1-0.2 ms for the interpolation itself) and, where it fails, repaired there, starting from the interpolated correction: 1
-triangle at 1 of the 799 times is left. The repair depends only on the time and the path, never on
+32 triangles flipped at 42 of 799 evenly spaced times. So each frame is checked at its own time
+(:meth:`InbetweenPath.exact`, about 4 ms for a 64x128 lattice, against 0.1-0.2 ms for the
+interpolation itself) and, where it fails, repaired there, starting from the interpolated correction:
+none of the 799 times is left flipped. The repair depends only on the time and the path, never on
 which frames came before, so render nodes given different frame ranges agree.
 
 Measured on duck -> triceratops (``benchmarks/bench_morph_quality.py``, its 23 in-between frames):
 triangles flipped against their shading at neither end 316 -> 0; crumples (triangles facing against
-the in-between lattice's own vertex normals, at neither end) 250 -> 19; but triangles turned against
-both ends' orientations 115 -> 265, since the smoothing turns a crumpled triangle with the surface
-around it. 1659 of the 8194 points move, by at most 4.4% of the size; solved in about 4 s.
-
-What it costs in motion: the points move by up to 3.9% of the diagonal more from one frame to the next
-than the plain blend's own largest step (1.9%). The worst is frame 23 of 25: the crumples that form
-just before the triceratops need a large correction, and it must be gone by the keyframe. The next
-worst, 3.5% at frame 14, is where the two marches meet. Smoothing the correction in time took this
-to 1.4% but left 55-66 flipped triangles, and repairing those per frame brought the jumps back (4.3%).
-Shading such crumples with the source's normals instead of smoothing them left 20 flipped
-triangles. A path that is untangled and smooth in time, solved over all samples at once with a
-penalty on velocity, is not built.
+the in-between lattice's own vertex normals, at neither end) 250 -> 31; solved in about 4.5 s.
 
 Faces flipped at either keyframe are the fit's own (the keyframes show the originals): they may stay
 flipped where the plain blend flips them too, but the correction must not flip them anywhere else (it
-did, for 11 of the triceratops' 140, seen as a dark patch on a foot, before this rule). Positions are in the part's local coordinates; the rule is the same in any frame.
+did, for 11 of the triceratops' 140, seen as a dark patch on a foot, before this rule). Positions are
+in the part's local coordinates; the rule is the same in any frame.
 """
 
 from __future__ import annotations
@@ -78,12 +81,11 @@ MAX_REFINED = 3 * SAMPLES   #: most samples the refinement adds
 MIN_STEP = 1.0 / 1024   #: shortest interval refined
 CHECKS = (0.25, 0.5, 0.75)   #: where in each interval the blended correction is checked
 ITERATIONS = 60         #: repair iterations per sample
-DAMP = 0.5              #: share of the way to the neighbours' mean per smoothing step
-MAX_RING = 2            #: widest ring of neighbours smoothed around a crumple (3: 0 flips too, more folds)
+PROJECTIONS = 4         #: projection steps on the crumpled triangles per repair iteration
+MARGIN = 0.05           #: how far a crumple is unfolded: twice its area >= MARGIN x its mean squared edge
 SHADE_RING = 1          #: rings around a shading mismatch whose weight is raised
-STALL = 4               #: iterations without progress before the ring widens
 MAX_SHARE = 0.05        #: beyond this share of triangles flipped by the plain blend, no correction
-CACHE_VERSION = 1       #: of the cached corrections' files (:func:`cached_path`)
+CACHE_VERSION = 2       #: of the cached corrections' files (:func:`cached_path`)
 
 
 def _bracket(times, t: float) -> tuple[int, float]:
@@ -160,9 +162,10 @@ class _Blend:
         """The faces flipped at either keyframe (shaded by its own normals there)."""
         return self.tests(self.a, 0.0, folds=False)[0] | self.tests(self.b, 1.0, folds=False)[0]
 
-    def tests(self, p, t, w=None, folds=True):
-        """Per face: flipped against the shading normals, and (``folds``) folded against the lattice's
-        own vertex normals."""
+    def shading(self, p, t, w=None):
+        """Per face its geometric normal (twice its area); per vertex the lattice's own normal and the
+        shading normal at ``t`` (the source normals' blend, turned toward the own normals by
+        ``sin^2(pi t)`` or the weights ``w`` where higher)."""
         f0, f1, f2 = self.corners
         p0 = p[f0]
         g = np.cross(p[f1] - p0, p[f2] - p0)
@@ -171,7 +174,13 @@ class _Blend:
         if w is not None:
             np.maximum(blend, w[:, None], out=blend)
         shade = (1.0 - blend) * normalise((1.0 - t) * self.na + t * self.nb) + blend * own
-        shade = normalise(shade)
+        return g, own, normalise(shade)
+
+    def tests(self, p, t, w=None, folds=True):
+        """Per face: flipped against the shading normals, and (``folds``) folded against the lattice's
+        own vertex normals."""
+        f0, f1, f2 = self.corners
+        g, own, shade = self.shading(p, t, w)
         flipped = np.einsum("ij,ij->i", g, shade[f0] + shade[f1] + shade[f2]) < 0
         if not folds:
             return flipped, None
@@ -216,35 +225,53 @@ class _Repair:
     def solve(self, t, d, w):
         """Offsets and weights (whole lattice) that repair the blend at ``t``, from ``d`` and ``w``; and the
         number of faces still failing."""
-        faces, adj, n = self.blend.faces, self.adj, len(self.blend.a)
+        faces, n = self.blend.faces, len(self.blend.a)
         p = self.blend.lerp(t) + d
         w = w.copy()
         allowed = self.allowed(t)
-        ring, stall, best = 1, 0, None
+        best = None
         for _ in range(ITERATIONS):
             bad, folded = self.failing(p, t, w, allowed=allowed)
             count = int(bad.sum())
             if best is None or count < best[0]:
-                best, stall = (count, p.copy(), w.copy()), 0
-            else:
-                stall += 1
+                best = (count, p.copy(), w.copy())
             if count == 0:
                 break
-            if stall >= STALL:
-                ring, stall = min(ring + 1, MAX_RING), 0
             shading = bad & ~folded
             if shading.any():
                 m = np.zeros(n, bool)
                 m[faces[shading].ravel()] = True
-                w[dilate(adj, m, SHADE_RING)] = 1.0
+                w[dilate(self.adj, m, SHADE_RING)] = 1.0
             crumple = bad & folded
             if crumple.any():
-                m = np.zeros(n, bool)
-                m[faces[crumple].ravel()] = True
-                idx = np.flatnonzero(dilate(adj, m, ring))
-                p[idx] = (1.0 - DAMP) * p[idx] + DAMP * (adj[idx] @ p)
+                self._unfold(p, faces[crumple], self.blend.shading(p, t, w)[2])
         count, p, w = best
         return p - self.blend.lerp(t), w, count
+
+    @staticmethod
+    def _unfold(p, f, shade):
+        """Moves the corners of the crumpled faces ``f`` (in place) by the least that turns each face to
+        its corners' shading normal ``shade``: twice its area along that normal at least ``MARGIN`` times
+        its mean squared edge (a linearised projection onto that bound, corners shared by several faces
+        moving by the mean of their steps, ``PROJECTIONS`` times)."""
+        n = len(p)
+        normal = normalise(shade[f[:, 0]] + shade[f[:, 1]] + shade[f[:, 2]])
+        count = np.bincount(f.ravel(), minlength=n)[:, None]
+        moved = count[:, 0] > 0
+        for _ in range(PROJECTIONS):
+            p0, p1, p2 = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
+            e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0       # the edge opposite each corner
+            along = np.einsum("ij,ij->i", np.cross(e2, -e1), normal)
+            bound = MARGIN * (np.einsum("ij,ij->i", e0, e0) + np.einsum("ij,ij->i", e1, e1)
+                              + np.einsum("ij,ij->i", e2, e2)) / 3.0
+            grads = [np.cross(normal, e) for e in (e0, e1, e2)]   # d(along)/d(corner k)
+            norm2 = sum(np.einsum("ij,ij->i", q, q) for q in grads)
+            step = np.where(along < bound, (bound - along) / np.maximum(norm2, 1e-300), 0.0)[:, None]
+            total = np.zeros((n, 3))
+            for k in range(3):
+                for axis in range(3):
+                    total[:, axis] += np.bincount(f[:, k], weights=step[:, 0] * grads[k][:, axis], minlength=n)
+            p[moved] += total[moved] / count[moved]
 
 
 def untangle_path(faces, a, b, na, nb) -> InbetweenPath | None:
@@ -328,7 +355,7 @@ def path_key(faces, a, b, na, nb) -> str:
     """What a segment's correction depends on, hashed: the two lattices, their normals, the faces and
     this module's settings."""
     h = hashlib.sha256(json.dumps([CACHE_VERSION, SAMPLES, ROUNDS, MAX_REFINED, MIN_STEP, list(CHECKS), ITERATIONS,
-                                   DAMP, MAX_RING, SHADE_RING, STALL, MAX_SHARE]).encode())
+                                   PROJECTIONS, MARGIN, SHADE_RING, MAX_SHARE]).encode())
     for x in (faces, a, b, na, nb):
         x = np.ascontiguousarray(x)
         h.update(f"{x.dtype.str}{x.shape}".encode())

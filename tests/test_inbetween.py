@@ -64,9 +64,10 @@ def test_the_correction_unfolds_a_twisted_blend_and_vanishes_at_the_keyframes():
     for t in (0.0, 1.0):                        # zero at the keyframes
         d, w = path.at(t)
         assert not d.any() and not w.any()
-    # only the twisted cap (rings 0-6 and the pole) and the two rings the smoothing may widen to move
-    assert np.all((path.rows < 9 * COLS) | (path.rows == ROWS * COLS))
-    assert path.stats["max_offset_pct"] < 20.0
+    # only the twisted cap (rings 0-6 and the pole) moves, and by little: the crumples' corners are
+    # unfolded, not their surroundings smoothed
+    assert np.all((path.rows < 7 * COLS) | (path.rows == ROWS * COLS))
+    assert path.stats["max_offset_pct"] < 5.0
 
 
 def test_a_blend_that_folds_nowhere_gets_no_correction():
