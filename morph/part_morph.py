@@ -101,19 +101,22 @@ class TrackPlayer:
         f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)   # noqa: E731
         self.colors = [[f32(c) for c in t.colors] for t in self.tracks]
         self.normals = [[f32(n) for n in t.normals] for t in self.tracks]
-        self._tmp = [np.empty((n, 3), np.float32) for n in sizes]       # scratch per part
-        self._tmp4 = [np.empty((n, 4)) for n in sizes]
-        self._sq = [np.empty(n, np.float32) for n in sizes]
-        self._m = [np.empty((4, 3)) for _ in sizes]
+        self._sq = [np.empty((n, 3), np.float32) for n in sizes]     # per point, repeated for x, y, z
+        self._m = [np.empty((8, 3)) for _ in sizes]
+        self._m32 = [np.empty((6, 3), np.float32) for _ in sizes]
         self.part_t = [0.0] * len(self.tracks)      # each track's own time in the last state()
         self._incidence = [None] * len(self.tracks)  # per track, vertex x face (blend_geometric_normals)
         # local shapes in homogeneous coordinates, so the frame is applied by one matrix product
         self.local4 = [[np.hstack([x, np.ones((len(x), 1))]) for x in t.local] for t in self.tracks]
         unit = lambda n: n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)   # noqa: E731
-        self.delta = [[(self.local4[j][k + 1] - self.local4[j][k],
-                        np.ascontiguousarray(t.colors[k + 1] - t.colors[k], dtype=np.float32),
-                        f32(t.normals[k + 1] - t.normals[k]),
-                        f32(1.0 - np.einsum("ij,ij->i", unit(t.normals[k]), unit(t.normals[k + 1]))))
+        # per segment, the first keyframe's positions and normals stacked on their differences and
+        # transposed ((8, n) and (6, n)): a frame's blend, placed by its frame, is one product each (BLAS
+        # takes the transposed operand without a copy) instead of a scale, a sum and a product
+        self.delta = [[(np.ascontiguousarray(np.hstack([self.local4[j][k], self.local4[j][k + 1] - self.local4[j][k]]).T),
+                        f32(t.colors[k + 1] - t.colors[k]),
+                        f32(np.hstack([t.normals[k], t.normals[k + 1] - t.normals[k]]).T),
+                        f32(np.repeat(1.0 - np.einsum("ij,ij->i", unit(t.normals[k]), unit(t.normals[k + 1])), 3)
+                            .reshape(-1, 3)))
                        for k in range(len(t.local) - 1)] for j, t in enumerate(self.tracks)]
 
         self.quats = [[tuple(quat_from_matrix(f.rotation)) for f in t.frames]
@@ -157,46 +160,39 @@ class TrackPlayer:
         a, b = segment, min(segment + 1, len(tr.local) - 1)
         self.part_t[i] = t
         rt = frame.rotation.T
-        turned = not (rt == _EYE).all()
-        m = self._m[i]                              # [[s R^T], [origin]]: placing is one product
+        m = self._m[i]                              # [[s R^T], [origin]], then t times that
         m[:3] = frame.scale * rt
         m[3] = frame.origin
         self._shade[i] = None
         if t == 0.0 or t == 1.0:
             k = a if t == 0.0 else b
-            np.matmul(self.local4[i][k], m, out=pos)
+            np.matmul(self.local4[i][k], m[:4], out=pos)
             col[:] = self.colors[i][k]
-            if turned:
+            if not (rt == _EYE).all():
                 np.matmul(self.normals[i][k], rt.astype(np.float32), out=nor)
             else:
                 nor[:] = self.normals[i][k]
         else:
-            dl, dc, dn, one_minus_cos = self.delta[i][a]
-            tmp4, tmp, sq = self._tmp4[i], self._tmp[i], self._sq[i]
-            np.multiply(dl, t, out=tmp4)
-            tmp4 += self.local4[i][a]
+            pos_ab, dc, nor_ab, one_minus_cos = self.delta[i][a]
+            np.multiply(m[:4], t, out=m[4:])
+            np.matmul(pos_ab.T, m, out=pos)           # ((1 - t) a + t b) placed
             path = self.path(i, a) if self.untangle else None
             if path is not None and len(path.rows):
                 rows, offsets, weights = path.exact(t) if self.exact else (path.rows, *path.at(t))
-                tmp4[rows, :3] += offsets
+                pos[rows] += offsets @ m[:3]
                 self._shade[i] = (rows, weights)
-            np.matmul(tmp4, m, out=pos)
-            np.multiply(dc, np.float32(t), out=col)
+            m32, t32, sq = self._m32[i], np.float32(t), self._sq[i]
+            np.multiply(dc, t32, out=col)
             col += self.colors[i][a]
-            t32 = np.float32(t)
-            if turned:
-                np.multiply(dn, t32, out=tmp)
-                tmp += self.normals[i][a]
-                np.matmul(tmp, rt.astype(np.float32), out=nor)
-            else:
-                np.multiply(dn, t32, out=nor)
-                nor += self.normals[i][a]
+            m32[:3] = rt
+            np.multiply(m32[:3], t32, out=m32[3:])
+            np.matmul(nor_ab.T, m32, out=nor)
             # |(1-t) na + t nb|^2 = 1 - 2 t (1-t) (1 - na.nb) for unit na, nb: renormalise from that
             np.multiply(one_minus_cos, np.float32(-2.0 * t * (1.0 - t)), out=sq)
             sq += np.float32(1.0)
             np.maximum(sq, np.float32(1e-24), out=sq)
             np.sqrt(sq, out=sq)
-            nor /= sq[:, None]
+            nor /= sq       # (repeated per coordinate: dividing by a broadcast column is 5 times slower)
 
     def path(self, i: int, segment: int):
         """Track ``i``'s in-between correction for ``segment`` (:mod:`morph.inbetween`), solved the first
