@@ -4,6 +4,7 @@
   points against the mean of the frame's vertex normals (as rendered: ``[timeline] normals = "blend"``,
   and for comparison ``"interpolated"``); counted at the two keyframes and in every
   in-between frame, reporting those flipped in some in-between frame but at neither end (target 0);
+  the same over 799 evenly spaced times, not only the frames;
   and, geometry only, the triangles that fold over during the morph (their orientation reversed against
   their orientation at both ends), and those that face against the in-between lattice's own vertex
   normals (crumples) at neither end; with and without the in-between correction
@@ -155,6 +156,29 @@ def extra_motion(fs) -> None:
           f"(frame {at}); the plain blend's own largest step: {100 * own:.2f}%")
 
 
+def dense_sweep(fs, count: int = 799) -> None:
+    """Prints the triangles flipped at neither end at ``count`` evenly spaced part times (not only the
+    frames): with the correction interpolated between its samples, and checked at each time (the default)."""
+    from morph.part_morph import TrackPlayer
+
+    faces = fs.faces
+    plain = TrackPlayer(fs.tracks, untangle=False)
+    ends = np.zeros(len(faces), bool)
+    for u in (0.0, 1.0):
+        pos, _, nor = plain.state(0, u)
+        ends |= flipped(pos, nor, faces)
+    for label, kw in (("interpolated", {"exact": False}), ("checked at each time", {})):
+        player = TrackPlayer(fs.tracks, **kw)
+        bad, times = np.zeros(len(faces), bool), 0
+        for u in np.linspace(0.0, 1.0, count + 2)[1:-1]:
+            pos, _, _ = player.state(0, float(u))
+            now = flipped(pos, player.blend_geometric_normals(), faces) & ~ends
+            bad |= now
+            times += bool(now.any())
+        print(f"{count} evenly spaced times, correction {label}: {int(bad.sum())} triangles flipped at neither end, "
+              f"at {times} of the times")
+
+
 def main() -> None:
     import argparse
 
@@ -178,6 +202,7 @@ def main() -> None:
         print(f"triangles flipped at a keyframe that the correction flips where the plain blend does not: "
               f"{worse_at_ends(fs)} (must be 0)")
         extra_motion(fs)
+        dense_sweep(fs)
         for (track, segment), path in sorted(fs.player.paths.items()):
             if path is not None:
                 print(f"in-between correction of {fs.tracks[track].name!r}, segment {segment}: {path.stats}")

@@ -45,7 +45,7 @@ triceratops -> LeePerrySmith segment of the demo, which smoothing left at 14 fli
 47 frames (9 samples unsolved), goes to 0.
 
 The interpolated correction is not guaranteed between the checked times: duck -> triceratops leaves
-32 triangles flipped at 42 of 799 evenly spaced times. So each frame is checked at its own time
+26 triangles flipped at 36 of 799 evenly spaced times (the benchmark's sweep). So each frame is checked at its own time
 (:meth:`InbetweenPath.exact`, about 4 ms for a 64x128 lattice, against 0.1-0.2 ms for the
 interpolation itself) and, where it fails, repaired there, starting from the interpolated correction:
 none of the 799 times is left flipped. The repair depends only on the time and the path, never on
