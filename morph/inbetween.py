@@ -73,7 +73,7 @@ import numpy as np
 
 from .atomic import atomic_write
 from .lattice import face_incidence
-from .spherical import adjacency, dilate, normalise
+from .spherical import adjacency, cross, dilate, normalise
 
 SAMPLES = 32            #: uniform part times per segment (before refinement)
 ROUNDS = 8              #: rounds of midpoint refinement
@@ -168,7 +168,7 @@ class _Blend:
         ``sin^2(pi t)`` or the weights ``w`` where higher)."""
         f0, f1, f2 = self.corners
         p0 = p[f0]
-        g = np.cross(p[f1] - p0, p[f2] - p0)
+        g = cross(p[f1] - p0, p[f2] - p0)
         own = normalise(self.inc @ g)
         blend = np.full((len(p), 1), np.sin(np.pi * t) ** 2)
         if w is not None:
@@ -261,10 +261,10 @@ class _Repair:
         for _ in range(PROJECTIONS):
             p0, p1, p2 = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
             e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0       # the edge opposite each corner
-            along = np.einsum("ij,ij->i", np.cross(e2, -e1), normal)
+            along = np.einsum("ij,ij->i", cross(e2, -e1), normal)
             bound = MARGIN * (np.einsum("ij,ij->i", e0, e0) + np.einsum("ij,ij->i", e1, e1)
                               + np.einsum("ij,ij->i", e2, e2)) / 3.0
-            grads = [np.cross(normal, e) for e in (e0, e1, e2)]   # d(along)/d(corner k)
+            grads = [cross(normal, e) for e in (e0, e1, e2)]   # d(along)/d(corner k)
             norm2 = sum(np.einsum("ij,ij->i", q, q) for q in grads)
             step = np.where(along < bound, (bound - along) / np.maximum(norm2, 1e-300), 0.0)[:, None]
             total = np.zeros((n, 3))

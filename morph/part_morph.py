@@ -44,6 +44,7 @@ import numpy as np
 from .inbetween import cached_path
 from .lattice import face_incidence
 from .parts import PartFrame, blend_frames, quat_from_matrix
+from .spherical import cross
 
 GROWN_SCALE = 0.0
 
@@ -239,7 +240,7 @@ class TrackPlayer:
             if self._incidence[i] is None:
                 self._incidence[i] = face_incidence(tr.faces, sl.stop - sl.start)
             tri = self.pos[sl][tr.faces]
-            own = self._incidence[i] @ np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # area-weighted
+            own = self._incidence[i] @ cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])   # area-weighted
             own /= np.maximum(np.linalg.norm(own, axis=1, keepdims=True), 1e-300)
             w = np.sin(np.pi * t) ** 2
             if self._shade[i] is not None:          # raised where the in-between correction says so

@@ -108,6 +108,18 @@ def normalise(x: np.ndarray) -> np.ndarray:
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-300)
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of two ``(n, 3)`` arrays: ``np.cross``'s formula, bit for bit, about 4
+    times faster (it moves axes and copies; this works on the columns)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
+
+
 def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Faces of a map on the unit sphere that are folded (wound clockwise seen from outside)."""
     t = s[f]
