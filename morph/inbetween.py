@@ -53,7 +53,7 @@ which frames came before, so render nodes given different frame ranges agree.
 
 Measured on duck -> triceratops (``benchmarks/bench_morph_quality.py``, its 23 in-between frames):
 triangles flipped against their shading at neither end 316 -> 0; crumples (triangles facing against
-the in-between lattice's own vertex normals, at neither end) 250 -> 31; solved in about 4.5 s.
+the in-between lattice's own vertex normals, at neither end) 250 -> 31; solved in about 4 s.
 
 Faces flipped at either keyframe are the fit's own (the keyframes show the originals): they may stay
 flipped where the plain blend flips them too, but the correction must not flip them anywhere else (it
@@ -262,11 +262,17 @@ class _Repair:
             p0, p1, p2 = p[f[:, 0]], p[f[:, 1]], p[f[:, 2]]
             e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0       # the edge opposite each corner
             along = np.einsum("ij,ij->i", cross(e2, -e1), normal)
-            bound = MARGIN * (np.einsum("ij,ij->i", e0, e0) + np.einsum("ij,ij->i", e1, e1)
-                              + np.einsum("ij,ij->i", e2, e2)) / 3.0
+            edges = np.einsum("ij,ij->i", e0, e0) + np.einsum("ij,ij->i", e1, e1) + np.einsum("ij,ij->i", e2, e2)
+            bound = MARGIN * edges / 3.0
             grads = [cross(normal, e) for e in (e0, e1, e2)]   # d(along)/d(corner k)
-            norm2 = sum(np.einsum("ij,ij->i", q, q) for q in grads)
-            step = np.where(along < bound, (bound - along) / np.maximum(norm2, 1e-300), 0.0)[:, None]
+            lengths = [np.einsum("ij,ij->i", q, q) for q in grads]
+            step = np.where(along < bound, (bound - along) / np.maximum(sum(lengths), 1e-300), 0.0)
+            # no corner moves by more than twice the mean edge in one step (a face standing along its
+            # normal has next to no gradient)
+            reach = step * np.sqrt(np.maximum.reduce(lengths))
+            capped = reach > 2.0 * np.sqrt(edges / 3.0)
+            step[capped] *= 2.0 * np.sqrt(edges[capped] / 3.0) / reach[capped]
+            step = step[:, None]
             total = np.zeros((n, 3))
             for k in range(3):
                 for axis in range(3):

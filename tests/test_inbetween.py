@@ -113,3 +113,21 @@ def test_a_solved_correction_is_kept_for_the_next_render_node(tmp_path, monkeypa
     files[0].write_bytes(b"not an npz")
     with pytest.raises(AssertionError, match="solved again"):
         cached_path(tmp_path, faces, a, b, a, b)
+
+
+def test_unfolding_turns_a_crumpled_triangle_by_a_short_move_and_stays_bounded():
+    from morph.inbetween import MARGIN, _Repair
+
+    up = np.array([[0.0, 0.0, 1.0]] * 3)
+    # wound clockwise seen from +z: it faces down, against the shading normal +z
+    p = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    before = p.copy()
+    _Repair._unfold(p, np.array([[0, 1, 2]]), up)
+    g = np.cross(p[1] - p[0], p[2] - p[0])
+    edges = sum(np.sum((p[i] - p[j]) ** 2) for i, j in ((0, 1), (1, 2), (2, 0))) / 3.0
+    assert g[2] >= 0.9 * MARGIN * edges            # turned to face +z, to about the bound
+    assert np.linalg.norm(p - before, axis=1).max() < 1.0     # by less than an edge
+    # a triangle standing along the normal has no gradient there: its corners stay finite and near
+    p = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 2.0]]) + 1e-12 * np.arange(9).reshape(3, 3)
+    _Repair._unfold(p, np.array([[0, 1, 2]]), up)
+    assert np.isfinite(p).all() and np.abs(p).max() < 10.0
