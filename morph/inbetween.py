@@ -167,8 +167,8 @@ class _Blend:
         shading normal at ``t`` (the source normals' blend, turned toward the own normals by
         ``sin^2(pi t)`` or the weights ``w`` where higher)."""
         f0, f1, f2 = self.corners
-        p0 = p[f0]
-        g = cross(p[f1] - p0, p[f2] - p0)
+        p0 = p.take(f0, axis=0)
+        g = cross(p.take(f1, axis=0) - p0, p.take(f2, axis=0) - p0)
         own = normalise(self.inc @ g)
         blend = np.full((len(p), 1), np.sin(np.pi * t) ** 2)
         if w is not None:
