@@ -46,14 +46,14 @@ triceratops -> LeePerrySmith segment of the demo, which smoothing left at 14 fli
 
 The interpolated correction is not guaranteed between the checked times: duck -> triceratops leaves
 26 triangles flipped at 36 of 799 evenly spaced times (the benchmark's sweep). So each frame is checked at its own time
-(:meth:`InbetweenPath.exact`, about 4 ms for a 64x128 lattice, against 0.1-0.2 ms for the
+(:meth:`InbetweenPath.exact`, about 3 ms for a 64x128 lattice, against 0.1 ms for the
 interpolation itself) and, where it fails, repaired there, starting from the interpolated correction:
 none of the 799 times is left flipped. The repair depends only on the time and the path, never on
 which frames came before, so render nodes given different frame ranges agree.
 
 Measured on duck -> triceratops (``benchmarks/bench_morph_quality.py``, its 23 in-between frames):
 triangles flipped against their shading at neither end 316 -> 0; crumples (triangles facing against
-the in-between lattice's own vertex normals, at neither end) 250 -> 31; solved in about 4 s.
+the in-between lattice's own vertex normals, at neither end) 250 -> 31; solved in about 3.5 s.
 
 Faces flipped at either keyframe are the fit's own (the keyframes show the originals): they may stay
 flipped where the plain blend flips them too, but the correction must not flip them anywhere else (it
