@@ -72,7 +72,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write
-from .lattice import face_incidence
+from .shading import VertexNormals, shading_normals
 from .spherical import adjacency, cross, dilate, normalise
 
 SAMPLES = 32            #: uniform part times per segment (before refinement)
@@ -152,8 +152,7 @@ class _Blend:
     def __init__(self, faces, a, b, na, nb):
         self.faces, self.a, self.b = faces, a, b
         self.na, self.nb = np.asarray(na, float), np.asarray(nb, float)
-        self.inc = face_incidence(faces, len(a))
-        self.corners = tuple(np.ascontiguousarray(faces[:, k]) for k in range(3))
+        self.normals = VertexNormals(faces, len(a))
 
     def lerp(self, t):
         return (1.0 - t) * self.a + t * self.b
@@ -166,20 +165,13 @@ class _Blend:
         """Per face its geometric normal (twice its area); per vertex the lattice's own normal and the
         shading normal at ``t`` (the source normals' blend, turned toward the own normals by
         ``sin^2(pi t)`` or the weights ``w`` where higher)."""
-        f0, f1, f2 = self.corners
-        p0 = p.take(f0, axis=0)
-        g = cross(p.take(f1, axis=0) - p0, p.take(f2, axis=0) - p0)
-        own = normalise(self.inc @ g)
-        blend = np.full((len(p), 1), np.sin(np.pi * t) ** 2)
-        if w is not None:
-            np.maximum(blend, w[:, None], out=blend)
-        shade = (1.0 - blend) * normalise((1.0 - t) * self.na + t * self.nb) + blend * own
-        return g, own, normalise(shade)
+        g, own = self.normals(p)
+        return g, own, shading_normals(normalise((1.0 - t) * self.na + t * self.nb), own, t, w)
 
     def tests(self, p, t, w=None, folds=True):
         """Per face: flipped against the shading normals, and (``folds``) folded against the lattice's
         own vertex normals."""
-        f0, f1, f2 = self.corners
+        f0, f1, f2 = self.normals.corners
         g, own, shade = self.shading(p, t, w)
         flipped = np.einsum("ij,ij->i", g, shade[f0] + shade[f1] + shade[f2]) < 0
         if not folds:

@@ -42,9 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .inbetween import cached_path
-from .lattice import face_incidence
 from .parts import PartFrame, blend_frames, quat_from_matrix
-from .spherical import cross
+from .shading import VertexNormals, shading_normals
 
 GROWN_SCALE = 0.0
 
@@ -106,7 +105,7 @@ class TrackPlayer:
         self._m = [np.empty((8, 3)) for _ in sizes]
         self._m32 = [np.empty((6, 3), np.float32) for _ in sizes]
         self.part_t = [0.0] * len(self.tracks)      # each track's own time in the last state()
-        self._incidence = [None] * len(self.tracks)  # per track, vertex x face and corners (blend_geometric_normals)
+        self._vertex_normals = [None] * len(self.tracks)  # per track, made once (blend_geometric_normals)
         # local shapes in homogeneous coordinates, so the frame is applied by one matrix product
         self.local4 = [[np.hstack([x, np.ones((len(x), 1))]) for x in t.local] for t in self.tracks]
         unit = lambda n: n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)   # noqa: E731
@@ -237,21 +236,15 @@ class TrackPlayer:
             if not 0.0 < t < 1.0:
                 continue
             sl = self.slices[i]
-            if self._incidence[i] is None:
-                self._incidence[i] = (face_incidence(tr.faces, sl.stop - sl.start),
-                                      [np.ascontiguousarray(tr.faces[:, k], dtype=np.intp) for k in range(3)])
-            incidence, (f0, f1, f2) = self._incidence[i]
-            p = self.pos[sl]
-            p0 = p.take(f0, axis=0)             # (take: a fifth of the time of fancy indexing here)
-            own = incidence @ cross(p.take(f1, axis=0) - p0, p.take(f2, axis=0) - p0)   # area-weighted
-            own /= np.maximum(np.sqrt(np.einsum("ij,ij->i", own, own)), 1e-300)[:, None]
-            w = np.sin(np.pi * t) ** 2
+            if self._vertex_normals[i] is None:
+                self._vertex_normals[i] = VertexNormals(tr.faces, sl.stop - sl.start)
+            own = self._vertex_normals[i](self.pos[sl])[1]
+            raised = None
             if self._shade[i] is not None:          # raised where the in-between correction says so
-                rows, raised = self._shade[i]
-                w = np.full((sl.stop - sl.start, 1), w)
-                w[rows, 0] = np.maximum(w[rows, 0], raised)
-            x = (1.0 - w) * self.nor[sl] + w * own
-            self.nor[sl] = x / np.maximum(np.sqrt(np.einsum("ij,ij->i", x, x)), 1e-12)[:, None]
+                rows, weights = self._shade[i]
+                raised = np.zeros(sl.stop - sl.start)
+                raised[rows] = weights
+            self.nor[sl] = shading_normals(self.nor[sl], own, t, raised)
         return self.nor
 
 
