@@ -113,6 +113,17 @@ def picture(path: Path, tmp: Path) -> None:
     print(f"frames {frames} with the correction (top) and without (bottom): {path}")
 
 
+def keyframe_flips(fs) -> np.ndarray:
+    """The triangles flipped at the first or the last keyframe."""
+    from morph.animate import frame_state
+
+    out = np.zeros(len(fs.faces), bool)
+    for f in (fs.scene.timeline.start, fs.scene.timeline.last):
+        pos, _, nor, _ = frame_state(fs, f)
+        out |= flipped(pos, nor, fs.faces)
+    return out
+
+
 def worse_at_ends(fs) -> int:
     """Triangles flipped at a keyframe that the in-between correction flips in a frame where the plain
     blend does not (it must not)."""
@@ -121,10 +132,7 @@ def worse_at_ends(fs) -> int:
 
     plain = TrackPlayer(fs.tracks, untangle=False)
     tl = fs.scene.timeline
-    at_ends = np.zeros(len(fs.faces), bool)
-    for f in (tl.start, tl.last):
-        pos, _, nor, _ = frame_state(fs, f)
-        at_ends |= flipped(pos, nor, fs.faces)
+    at_ends = keyframe_flips(fs)
     worse = np.zeros(len(fs.faces), bool)
     for f in range(tl.start + 1, tl.last):
         pos, _, nor, ft = frame_state(fs, f)
@@ -161,14 +169,9 @@ def dense_sweep(fs, count: int = 799) -> None:
     frames): with the correction interpolated between its samples, and checked at each time (the default)."""
     from morph.part_morph import TrackPlayer
 
-    faces = fs.faces
-    plain = TrackPlayer(fs.tracks, untangle=False)
-    ends = np.zeros(len(faces), bool)
-    for u in (0.0, 1.0):
-        pos, _, nor = plain.state(0, u)
-        ends |= flipped(pos, nor, faces)
+    faces, ends = fs.faces, keyframe_flips(fs)
     for label, kw in (("interpolated", {"exact": False}), ("checked at each time", {})):
-        player = TrackPlayer(fs.tracks, **kw)
+        player = TrackPlayer(fs.tracks, cache_dir=fs.cache_dir, **kw)     # (the correction solved once)
         bad, times = np.zeros(len(faces), bool), 0
         for u in np.linspace(0.0, 1.0, count + 2)[1:-1]:
             pos, _, _ = player.state(0, float(u))
@@ -194,7 +197,7 @@ def main() -> None:
         from morph.animate import fit_scene
         from morph.scene_file import load_scene
 
-        fs = fit_scene(load_scene(scene))
+        fs = fit_scene(load_scene(scene), cache_dir=Path(tmp) / "cache")   # (its players share the correction)
         for mode, untangle in (("blend", True), ("blend", False), ("interpolated", False)):
             print(f"[timeline] untangle = {str(untangle).lower()} (applied with blended normals only):")
             flip_counts(dataclasses.replace(fs, scene=dataclasses.replace(fs.scene, normals=mode, untangle=untangle)),
@@ -211,8 +214,8 @@ def main() -> None:
         us = np.linspace(0.0, 1.0, 200)
         for label, kw in (("plain blend", {"untangle": False}), ("with the correction, interpolated", {"exact": False}),
                           ("with the correction, checked per frame (the default)", {})):
-            player = TrackPlayer(fs.tracks, **kw)
-            player.state(0, 0.5)        # solves the correction once
+            player = TrackPlayer(fs.tracks, cache_dir=fs.cache_dir, **kw)
+            player.state(0, 0.5)        # loads the correction solved above
             t0 = time.perf_counter()
             for u in us:
                 player.state(0, float(u))
