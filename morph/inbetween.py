@@ -53,7 +53,7 @@ which frames came before, so render nodes given different frame ranges agree.
 
 Measured on duck -> triceratops (``benchmarks/bench_morph_quality.py``, its 23 in-between frames):
 triangles flipped against their shading at neither end 316 -> 0; crumples (triangles facing against
-the in-between lattice's own vertex normals, at neither end) 250 -> 31; solved in about 3.5 s.
+the in-between lattice's own vertex normals, at neither end) 250 -> 31; solved in about 3 s.
 
 Faces flipped at either keyframe are the fit's own (the keyframes show the originals): they may stay
 flipped where the plain blend flips them too, but the correction must not flip them anywhere else (it
