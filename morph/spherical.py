@@ -114,7 +114,7 @@ def normalise(x: np.ndarray) -> np.ndarray:
     for c in columns[1:]:
         length += c * c
     length = np.maximum(np.sqrt(length), 1e-300)
-    out = np.empty(x.shape, dtype=np.result_type(x, length))
+    out = np.empty_like(x, dtype=np.result_type(x, length))     # (in x's memory order, as x / length gives)
     for k, c in enumerate(columns):
         np.divide(c, length, out=out[:, k])
     return out
