@@ -382,7 +382,7 @@ def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
     if s.refine:
         from .refine import refine
         t_ref = time.perf_counter()
-        lattice, stats.refine = refine(mesh, lattice, s, closest_index())
+        lattice, stats.refine = refine(mesh, lattice, s, closest_index(), caster)
         stats.refine["time_ms"] = (time.perf_counter() - t_ref) * 1e3
         stats.timings_ms["refine"] = stats.refine["time_ms"]
     if s.normals == "lattice":

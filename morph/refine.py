@@ -30,6 +30,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
   are moved where that lines them up (the repair's alignment round: spot's normals 8.3 -> 7.1 degrees).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
+  Where another body plugs a hole of the kept one (eyes in their sockets), the lattice points on the
+  hole's fan are moved onto it (:mod:`morph.hole_plugs`).
 * **anything else** (several bodies, holes, handles, non-manifold edges): the envelope refinement of
   :mod:`morph.refine_envelope` (two-sided non-rigid ICP on the stage-1 lattice), and the fit report's
   uncovered share says what it leaves.
@@ -48,6 +50,7 @@ from .closest import ClosestPointIndex
 from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
 from .flip_repair import flipped_faces, repair_flips
+from .hole_plugs import HolePlugs
 from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
 from .sphere_embed import progressive_embedding
@@ -177,14 +180,17 @@ def density_weight(v: np.ndarray, f: np.ndarray, n_points: int, normal_turn: flo
 
 
 def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
-                     closest: ClosestPointIndex | None = None, envelope_share=None) -> tuple[Lattice, dict]:
+                     closest: ClosestPointIndex | None = None, envelope_share=None,
+                     caster=None) -> tuple[Lattice, dict]:
     """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
     or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
     the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
     than ``MAX_CONFORMAL_SPREAD``. A map that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed
     (:mod:`morph.lattice_relax`) where ``envelope_share()`` (the envelope refinement's uncovered share,
     auto only) is smaller or where it is None; where the envelope still covers more after that, the
-    caller keeps the envelope's lattice, so the flip repair is not run (``"flip_repair": None``)."""
+    caller keeps the envelope's lattice, so the flip repair is not run (``"flip_repair": None``).
+    Lattice points on the fan of a hole that a left-out body plugs are moved onto it
+    (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None and needed)."""
     t0 = time.perf_counter()
     v, f, source_face = sm.vertices, sm.faces, sm.source_face
     weight = density_weight(v, f, lattice.n_points)
@@ -224,6 +230,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     closest = closest or ClosestPointIndex(mesh.vertices, mesh.faces)
 
     tree = spherical.centre_tree(s, f)
+    plugs = HolePlugs(sm, mesh.vertices, mesh.faces)
+    if plugs.any and caster is None:
+        from .raycast import MitsubaRayCaster
+        caster = MitsubaRayCaster(mesh.vertices, mesh.faces)
 
     def place(q):
         """Positions on the repaired mesh and the source face and barycentrics of their attributes."""
@@ -235,6 +245,11 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             c = closest.query(pos[fill])
             pb = pb.copy()
             sf[fill], pb[fill] = c.face, c.bary
+            if plugs.any:   # ... or the body that plugs the hole, where one does
+                ids = np.flatnonzero(fill)
+                moved, p2, f2, b2 = plugs.plug(pos[ids], pf[ids], caster)
+                ids = ids[moved]
+                pos[ids], sf[ids], pb[ids] = p2, f2, b2
         return pos, sf, pb
 
     # the rings as near the paper's slices as coverage allows (ring_latitudes): the strongest pull
@@ -344,8 +359,10 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
     return out2, mend2, q2
 
 
-def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None) -> tuple[Lattice, dict]:
-    """Refine ``lattice`` onto ``mesh`` (module doc); returns ``(new lattice, stats dict)``.
+def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None,
+           caster=None) -> tuple[Lattice, dict]:
+    """Refine ``lattice`` onto ``mesh`` (module doc); returns ``(new lattice, stats dict)``. ``caster``: the
+    fit's ray caster over ``mesh``, if it has one (used where a left-out body plugs a hole).
 
     ``refine_method = "auto"``: the spherical map where the source can be made one closed genus-0 body,
     started from the conformal map, or from the progressive embedding where the conformal map is
@@ -371,7 +388,7 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
-            out, stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share)
+            out, stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share, caster)
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:

@@ -8,8 +8,9 @@ sockets, a neck). :func:`sphere_mesh` repairs what a map onto the sphere needs a
 2. faces are joined only across manifold edges (two faces, opposite orientation); where more faces meet
    at an edge, each body's own pair is joined again, the rest is cut open (this also separates
    vertices where two fans touch);
-3. the body with the largest area is kept; the others are listed (their area is what the map misses);
-4. each hole (boundary loop) is closed by a fan around its centroid.
+3. the body with the largest area is kept; the others are listed (their area is what the map misses,
+   except where they plug a hole: :mod:`morph.hole_plugs`);
+4. each hole (boundary loop) is closed by a fan around its centroid (corner 2 of each fan face).
 
 The result is accepted only if it is one closed, manifold, genus-0 body (:func:`morph.spherical.is_sphere_like`).
 """
@@ -30,13 +31,15 @@ MIN_MAIN_SHARE = 0.9
 @dataclass(frozen=True, eq=False)
 class SphereMesh:
     """``vertices`` ``(n, 3)``, ``faces`` ``(m, 3)``, ``source_face`` ``(m,)`` (the source face each face is,
-    -1 for a face that closes a hole) and ``notes`` (what was repaired, in words)."""
+    -1 for a face that closes a hole), ``notes`` (what was repaired, in words), the share of the source's
+    area in the bodies left out and their source faces ``left_out_faces``."""
 
     vertices: np.ndarray
     faces: np.ndarray
     source_face: np.ndarray
     notes: list = field(default_factory=list)
     left_out_area_share: float = 0.0
+    left_out_faces: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 def _components(n: int, pairs: np.ndarray) -> np.ndarray:
@@ -153,6 +156,7 @@ def sphere_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[SphereMesh | N
     if len(body_area) > 1:
         notes.append(f"{len(body_area) - 1} smaller bodies left out ({100 * (1 - share):.2f}% of the area)")
     sel = fcomp == main
+    left_out = src[~sel]
     nf, src = nf[sel], src[sel]
     used, inv = np.unique(nf.ravel(), return_inverse=True)
     nf, nv = inv.reshape(-1, 3), nv[used]
@@ -194,4 +198,4 @@ def sphere_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[SphereMesh | N
     why = is_sphere_like(nf, len(nv))
     if why is not None:
         return None, why
-    return SphereMesh(nv, nf, source_face, notes, 1.0 - share), None
+    return SphereMesh(nv, nf, source_face, notes, 1.0 - share, left_out), None

@@ -268,3 +268,52 @@ def test_pulled_rings_keep_the_pole_bands_in_shape():
     out = ring_latitudes(hits, index, rows, cols, 1.0)
     assert out[0] >= 0.5 * out[1] - 1e-12 and np.pi - out[-1] >= 0.5 * (np.pi - out[-2]) - 1e-12
     assert np.all(np.diff(out) > 0)
+
+
+def _plugged_ball():
+    """A unit ball with a hole at its top (z > 0.9) and a separate dome, the cap of a smaller ball, that
+    passes through the hole's rim and stands 0.1 out of it (an eye in its socket), its lower rim hidden
+    inside the ball."""
+    import trimesh
+
+    big = trimesh.creation.icosphere(subdivisions=4)
+    head = trimesh.Trimesh(big.vertices, big.faces[big.triangles_center[:, 2] < 0.9])
+    eye = trimesh.creation.icosphere(subdivisions=4, radius=0.575)
+    eye.apply_translation([0, 0, 0.525])
+    eye = trimesh.Trimesh(eye.vertices, eye.faces[eye.triangles_center[:, 2] > 0.85])
+    for m in (head, eye):
+        m.remove_unreferenced_vertices()
+    return trimesh.util.concatenate([head, eye]), eye
+
+
+def test_a_body_that_plugs_a_hole_is_covered_where_it_shows():
+    """The spherical map keeps the ball and closes its hole; the lattice points on that fan move onto the
+    dome (morph.hole_plugs): 90% of the dome's visible part within 0.5% of the diagonal of the lattice,
+    against under a fifth (next to the rim) on the flat fan, without flipping a triangle; the points there
+    take the dome's faces as their attributes' source."""
+    import morph.hole_plugs as hole_plugs
+    from morph.flip_repair import flipped_faces
+
+    both, eye = _plugged_ball()
+    mesh = _source(both)
+    pts, _ = sample_surface(np.asarray(eye.vertices), np.asarray(eye.faces), 4000, seed=0)
+    shows = pts[np.linalg.norm(pts, axis=1) > 1.0]
+    sm, _ = sphere_mesh(*mesh.welded)
+    plugs = hole_plugs.HolePlugs(sm, mesh.vertices, mesh.faces)
+    assert plugs.any and np.allclose(plugs.axis[plugs.radius > 0], [0, 0, 1], atol=0.05)
+    settings = FitSettings(rows=32, cols=64, up="z", refine_method="spherical")
+    covered = {}
+    for gap in (hole_plugs.PLUG_GAP, -1.0):      # -1: no hole counts as plugged, the fan stays flat
+        hole_plugs.PLUG_GAP = gap
+        try:
+            lat = fit(mesh, settings).lattice
+        finally:
+            hole_plugs.PLUG_GAP = 0.1
+        d = ClosestPointIndex(lat.positions, lat.faces).query(shows).distance
+        covered[gap] = float((d <= 0.005 * mesh.diagonal).mean())
+        if gap > 0:
+            on_eye = lat.face >= len(both.faces) - len(eye.faces)
+            assert on_eye.sum() >= 20
+            placed = (lat.positions, lat.face, lat.bary)
+            assert not flipped_faces(placed, lat.faces, ClosestPointIndex(mesh.vertices, mesh.faces), mesh).any()
+    assert covered[0.1] >= 0.9 and covered[-1.0] <= 0.2, covered

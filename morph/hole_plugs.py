@@ -1,0 +1,85 @@
+"""Holes of the spherical map's body that another body plugs: eyes in their sockets.
+
+A character's eyes are often separate bodies seen through holes in the head (Suzanne: each eye is an
+open dome behind its socket, a third of it showing through the hole and standing out of it). The
+spherical map keeps the largest body and closes each hole by a flat fan (:mod:`morph.sphere_mesh`), so
+the lattice spans the socket flat and misses the eye it shows. Here a hole counts as **plugged** where
+the bodies left out come within ``PLUG_GAP`` of its radius along most of its rim (the median rim
+point): the left-out surface then fills the hole. A lattice point that the map puts on the fan of a
+plugged hole is moved along the hole's axis (the fan's mean normal, one direction for the whole hole,
+so that the points keep their order), forward or back, to the nearest point of a left-out body that
+the ray reaches within the hole's radius, where it takes that point's attributes. Rays are cast
+against the whole source, so a left-out body behind the head's own surface is not reached through it.
+The part of a plugged body hidden inside the kept one stays uncovered (the fit report says how much); a
+hole no left-out body plugs (an open neck) keeps its fan. Nothing moves on meshes of one body.
+
+Measured on Suzanne at 64x128: Chamfer 0.106% -> 0.076% of the diagonal, F-score at 0.5% 0.960 -> 0.982,
+uncovered area 4.5% -> 3.0%, normals 8.6 -> 8.2 degrees, no flipped face. The hidden two thirds of each
+eye lie up to 3.0% of the diagonal from the outer envelope (head and visible eyes), which bounds the
+Hausdorff distance of any lattice on that envelope (3.47%).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .closest import ClosestPointIndex
+
+#: a hole is plugged where the median of its rim's distances to the left-out bodies is at most this
+#: share of its radius (Suzanne's eye sockets: 0.04; a bucket's handle meets no hole)
+PLUG_GAP = 0.1
+
+
+class HolePlugs:
+    """The plugged holes of a :class:`morph.sphere_mesh.SphereMesh` made from ``vertices``/``faces`` (the
+    source's faces, which the caster holds): per face of the repaired mesh, the radius ``radius`` ``(m,)``
+    of the plugged hole it closes (0 elsewhere) and that hole's axis ``axis`` ``(m, 3)`` (the fan's
+    area-weighted normal: one direction per hole, so that the rays keep the points' order on the plug)."""
+
+    def __init__(self, sm, vertices: np.ndarray, faces: np.ndarray):
+        self.sm = sm
+        self.triangles = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+        self.radius = np.zeros(len(sm.faces))
+        self.axis = np.zeros((len(sm.faces), 3))
+        self.left_out = np.zeros(len(faces), dtype=bool)
+        self.left_out[sm.left_out_faces] = True
+        cap = np.flatnonzero(sm.source_face < 0)
+        if not len(cap) or not len(sm.left_out_faces):
+            return
+        near = ClosestPointIndex(vertices, np.asarray(faces)[sm.left_out_faces])
+        centre = sm.faces[cap, 2]
+        for c in np.unique(centre):
+            fan = cap[centre == c]
+            rim = sm.vertices[sm.faces[fan, 0]]
+            r = float(np.linalg.norm(rim - sm.vertices[c], axis=1).max())
+            if np.median(near.query(rim).distance) <= PLUG_GAP * r:
+                t = sm.vertices[sm.faces[fan]]
+                n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]).sum(axis=0)
+                self.radius[fan], self.axis[fan] = r, n / max(float(np.linalg.norm(n)), 1e-300)
+
+    @property
+    def any(self) -> bool:
+        return bool(self.radius.any())
+
+    def plug(self, positions: np.ndarray, faces: np.ndarray, caster):
+        """For points ``positions`` ``(k, 3)`` on faces ``faces`` ``(k,)`` of the repaired mesh: a mask of
+        those moved onto a plugging body, and their positions, source faces and barycentrics there."""
+        r = self.radius[faces]
+        on = np.flatnonzero(r > 0)
+        moved = np.zeros(len(faces), dtype=bool)
+        if not len(on):
+            return moved, np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+        n = self.axis[faces[on]]
+        o = positions[on]
+        hits = caster.intersect(np.concatenate([o, o]), np.concatenate([n, -n]), np.concatenate([r[on], r[on]]))
+        k = len(on)
+        ok = hits.hit & self.left_out[np.maximum(hits.face, 0)]
+        t_hit = np.where(ok, hits.t, np.inf).reshape(2, k)
+        way = np.argmin(t_hit, axis=0)
+        found = np.isfinite(t_hit[way, np.arange(k)])
+        pick = way * k + np.arange(k)
+        moved[on[found]] = True
+        pick = pick[found]
+        face, bary = hits.face[pick], hits.bary[pick]
+        return moved, np.einsum("kj,kjd->kd", bary, self.triangles[face]), face, bary
+
