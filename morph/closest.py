@@ -13,9 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .spherical import row_norm
+
 
 def point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
-    """Closest points of ``p`` on triangles ``(a, b, c)``, all ``(k, 3)``: returns ``(point, bary)``."""
+    """Closest points of ``p`` on triangles ``(a, b, c)``, all ``(k, 3)``: returns ``(point, bary)``.
+    (The regions are assigned in place, on the queries in each, rather than by ``np.where`` on all.)"""
     ab, ac, ap = b - a, c - a, p - a
     d1 = np.einsum("ij,ij->i", ab, ap)
     d2 = np.einsum("ij,ij->i", ac, ap)
@@ -31,28 +34,29 @@ def point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
     with np.errstate(divide="ignore", invalid="ignore"):
         # interior of the face
         denom = va + vb + vc
-        v = np.where(denom != 0, vb / denom, 1 / 3)
-        w = np.where(denom != 0, vc / denom, 1 / 3)
+        nz = denom != 0
+        v = np.full(len(p), 1 / 3)
+        w = np.full(len(p), 1 / 3)
+        np.divide(vb, denom, out=v, where=nz)
+        np.divide(vc, denom, out=w, where=nz)
         u = 1 - v - w
+        bary = np.stack([u, v, w], axis=1)
         # edge regions (later assignments take precedence in Ericson's order, so apply in reverse)
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        m = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-        u, v, w = np.where(m, 0, u), np.where(m, 1 - t_bc, v), np.where(m, t_bc, w)
-        t_ac = d2 / (d2 - d6)
-        m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-        u, v, w = np.where(m, 1 - t_ac, u), np.where(m, 0, v), np.where(m, t_ac, w)
-        t_ab = d1 / (d1 - d3)
-        m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-        u, v, w = np.where(m, 1 - t_ab, u), np.where(m, t_ab, v), np.where(m, 0, w)
+        e43, e56 = d4 - d3, d5 - d6
+        m = np.flatnonzero((va <= 0) & (e43 >= 0) & (e56 >= 0))
+        t = e43[m] / (e43[m] + e56[m])
+        bary[m, 0], bary[m, 1], bary[m, 2] = 0, 1 - t, t
+        m = np.flatnonzero((vb <= 0) & (d2 >= 0) & (d6 <= 0))
+        t = d2[m] / (d2[m] - d6[m])
+        bary[m, 0], bary[m, 1], bary[m, 2] = 1 - t, 0, t
+        m = np.flatnonzero((vc <= 0) & (d1 >= 0) & (d3 <= 0))
+        t = d1[m] / (d1[m] - d3[m])
+        bary[m, 0], bary[m, 1], bary[m, 2] = 1 - t, t, 0
     # vertex regions
-    m = (d6 >= 0) & (d5 <= d6)
-    u, v, w = np.where(m, 0, u), np.where(m, 0, v), np.where(m, 1, w)
-    m = (d3 >= 0) & (d4 <= d3)
-    u, v, w = np.where(m, 0, u), np.where(m, 1, v), np.where(m, 0, w)
-    m = (d1 <= 0) & (d2 <= 0)
-    u, v, w = np.where(m, 1, u), np.where(m, 0, v), np.where(m, 0, w)
-    bary = np.stack([u, v, w], axis=1)
-    bary = np.nan_to_num(bary, nan=1 / 3)
+    bary[(d6 >= 0) & (d5 <= d6)] = (0, 0, 1)
+    bary[(d3 >= 0) & (d4 <= d3)] = (0, 1, 0)
+    bary[(d1 <= 0) & (d2 <= 0)] = (1, 0, 0)
+    bary = np.nan_to_num(bary, nan=1 / 3, copy=False)
     point = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
     return point, bary
 
@@ -126,9 +130,9 @@ class ClosestPointIndex:
             cd = cd.reshape(len(todo), kk)
             cand = self.owner[ci.reshape(len(todo), kk)]
             q = np.repeat(queries[todo], kk, axis=0)
-            t = self.tri[cand.ravel()]
+            t = np.take(self.tri, cand.ravel(), axis=0)
             pt, b = point_triangle(q, t[:, 0], t[:, 1], t[:, 2])
-            d = np.linalg.norm(pt - q, axis=1).reshape(len(todo), kk)
+            d = row_norm(pt - q).reshape(len(todo), kk)
             j = np.argmin(d, axis=1)
             rows = np.arange(len(todo))
             sel = rows * kk + j

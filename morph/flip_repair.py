@@ -49,7 +49,7 @@ from __future__ import annotations
 import numpy as np
 
 from .report import triangle_angles
-from .spherical import face_across, sphere_flips
+from .spherical import cross, face_across, row_norm, sphere_flips
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -94,8 +94,8 @@ CHUNK = 256
 
 def _normals(t: np.ndarray) -> np.ndarray:
     """Unit normals of triangles ``t (..., 3, 3)``."""
-    n = np.cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
-    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+    n = cross(t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :])
+    return n / np.maximum(row_norm(n), 1e-300)[..., None]
 
 
 def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, which: np.ndarray, closest,
@@ -145,7 +145,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     first = q[adj.indices[adj.indptr[verts]]] - q[verts]
     t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
     t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
-    t2 = np.cross(q[verts], t1)
+    t2 = cross(q[verts], t1)
     cands = [q[verts], nb_mean]
     directions = directions or DIRECTIONS
     for r in rings:

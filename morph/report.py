@@ -21,6 +21,7 @@ import numpy as np
 from .closest import ClosestPointIndex, sample_surface
 from .lattice import CASE_NAMES, STATUS_NAMES, Lattice
 from .mesh_io import SourceMesh, topology
+from .spherical import row_norm
 
 SAMPLES = 20000
 
@@ -32,7 +33,7 @@ def triangle_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     for i in range(3):
         a = t[:, (i + 1) % 3] - t[:, i]
         b = t[:, (i + 2) % 3] - t[:, i]
-        na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+        na, nb = row_norm(a), row_norm(b)
         cos = np.einsum("ij,ij->i", a, b) / np.maximum(na * nb, 1e-300)
         out.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
     return np.stack(out, axis=1)

@@ -70,7 +70,7 @@ def cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3, lo: float | N
 
     n = len(v)
     t = v[f]
-    area2 = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    area2 = row_norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
     rows, cols, vals = [], [], []
     for k in range(3):
         i, j, o = f[:, (k + 1) % 3], f[:, (k + 2) % 3], f[:, k]
@@ -101,7 +101,7 @@ def vertex_mass(f: np.ndarray, area: np.ndarray, n: int) -> np.ndarray:
 
 def face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     t = v[f]
-    return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    return 0.5 * row_norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
 
 
 def normalise(x: np.ndarray) -> np.ndarray:
@@ -120,6 +120,13 @@ def normalise(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def row_norm(x: np.ndarray) -> np.ndarray:
+    """Lengths of the vectors along the last axis of ``x (..., 3)``: ``np.linalg.norm(x, axis=-1)``, bit
+    for bit (the same squares summed in the same order), without its temporaries."""
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    return np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+
+
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of two ``(n, 3)`` arrays: ``np.cross``'s formula, bit for bit, about 4
     times faster (it moves axes and copies; this works on the columns)."""
@@ -135,7 +142,7 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Faces of a map on the unit sphere that are folded (wound clockwise seen from outside)."""
     t = s[f]
-    return np.einsum("ij,ij->i", np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(axis=1)) <= 0
+    return np.einsum("ij,ij->i", cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(axis=1)) <= 0
 
 
 def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.2) -> np.ndarray:
@@ -181,13 +188,13 @@ def mobius_centre(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: 
 def _face_gradient(s: np.ndarray, f: np.ndarray, values: np.ndarray):
     """Gradient ``(m, 3)`` of a piecewise-linear function on the flat triangles of ``s``."""
     t = s[f]
-    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    a2 = np.maximum(np.linalg.norm(n, axis=1), 1e-300)
+    n = cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    a2 = np.maximum(row_norm(n), 1e-300)
     nu = n / a2[:, None]
     g = np.zeros((len(f), 3))
     for k in range(3):
         e = t[:, (k + 2) % 3] - t[:, (k + 1) % 3]          # edge opposite corner k
-        g += values[f[:, k]][:, None] * np.cross(nu, e)
+        g += values[f[:, k]][:, None] * cross(nu, e)
     return g / a2[:, None]
 
 
@@ -233,9 +240,9 @@ def _inversion_step(s, f, vel, n) -> np.ndarray:
     c = p.sum(axis=1)
     e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     d1, d2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
-    a0 = np.einsum("ij,ij->i", np.cross(e1, e2), c)
-    a1 = np.einsum("ij,ij->i", np.cross(e1, d2) + np.cross(d1, e2), c)
-    a2 = np.einsum("ij,ij->i", np.cross(d1, d2), c)
+    a0 = np.einsum("ij,ij->i", cross(e1, e2), c)
+    a1 = np.einsum("ij,ij->i", cross(e1, d2) + cross(d1, e2), c)
+    a2 = np.einsum("ij,ij->i", cross(d1, d2), c)
     t = np.full(len(f), np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         disc = a1 * a1 - 4 * a2 * a0
@@ -348,7 +355,7 @@ def _in_triangles(s, f, queries, cand):
     t = s[f[cand]]                                     # (q, k, 3 corners, 3)
     u = queries[:, None, :]
     e1, e2 = t[:, :, 1] - t[:, :, 0], t[:, :, 2] - t[:, :, 0]
-    nrm = np.cross(e1, e2)
+    nrm = cross(e1, e2)
     denom = np.einsum("qkd,qkd->qk", nrm, np.broadcast_to(u, nrm.shape))
     lam = np.einsum("qkd,qkd->qk", nrm, t[:, :, 0]) / np.where(np.abs(denom) > 1e-300, denom, 1e-300)
     p = lam[..., None] * u - t[:, :, 0]
@@ -409,7 +416,7 @@ def _walk(s: np.ndarray, f: np.ndarray, queries: np.ndarray, start: np.ndarray):
     for _ in range(WALK_STEPS):
         t = s[f[face[todo]]]
         u = queries[todo]
-        side = np.stack([np.einsum("ij,ij->i", u, np.cross(t[:, (k + 1) % 3], t[:, (k + 2) % 3]))
+        side = np.stack([np.einsum("ij,ij->i", u, cross(t[:, (k + 1) % 3], t[:, (k + 2) % 3]))
                          for k in range(3)], axis=1)
         inside = (side >= 0).all(axis=1)
         found[todo[inside]] = True
