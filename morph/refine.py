@@ -255,19 +255,22 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     # the rings as near the paper's slices as coverage allows (ring_latitudes): the strongest pull
     # whose lattice leaves at most LAYOUT_SLACK more of the area uncovered than the even rings
     hit_local = hit_sphere @ rot.T @ lattice.ellipsoid.world_from_local
-    base = None
-    for pull in (0.0,) + LAYOUT_PULLS:
+
+    def layout(pull):
         theta = ring_latitudes(hit_local, np.flatnonzero(hit), lattice.rows, lattice.cols, pull)
-        d = unit_points(lattice.rows, lattice.cols, theta) @ lattice.ellipsoid.world_from_local.T
-        q = d @ rot
+        q = unit_points(lattice.rows, lattice.cols, theta) @ lattice.ellipsoid.world_from_local.T @ rot
         placed = place(q)
-        share = uncovered_share(mesh, lattice.replace(positions=placed[0]))
-        if base is None:
-            base, best = share, (pull, share, q, placed)
-            # a layout pull must not push a map that covers well enough past the envelope check
-            limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
-        elif share <= limit:
-            best = (pull, share, q, placed)
+        return pull, uncovered_share(mesh, lattice.replace(positions=placed[0])), q, placed
+
+    best = layout(0.0)
+    base = best[1]
+    # a layout pull must not push a map that covers well enough past the envelope check
+    limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
+    for pull in sorted(LAYOUT_PULLS, reverse=True):    # the strongest that passes: the first from the top
+        tried = layout(pull)
+        if tried[1] <= limit:
+            best = tried
+            break
     pull, share, q, placed = best
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     relax = None
