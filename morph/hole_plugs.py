@@ -43,6 +43,7 @@ class HolePlugs:
         self.axis = np.zeros((len(sm.faces), 3))
         self.left_out = np.zeros(len(faces), dtype=bool)
         self.left_out[sm.left_out_faces] = True
+        self.count = 0          # plugged holes
         cap = np.flatnonzero(sm.source_face < 0)
         if not len(cap) or not len(sm.left_out_faces):
             return
@@ -56,6 +57,7 @@ class HolePlugs:
                 t = sm.vertices[sm.faces[fan]]
                 n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]).sum(axis=0)
                 self.radius[fan], self.axis[fan] = r, n / max(float(np.linalg.norm(n)), 1e-300)
+                self.count += 1
 
     @property
     def any(self) -> bool:

@@ -303,7 +303,9 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
                  "layout_pull": pull, "uncovered_check": share, "flip_repair": mend, "relax": relax,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
-                 "repairs": list(sm.notes), "left_out_area_share": sm.left_out_area_share,
+                 "repairs": list(sm.notes) + ([f"{plugs.count} holes plugged by the bodies left out (eyes in their "
+                                               "sockets): the lattice follows those bodies there"] if plugs.any else []),
+                 "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
 
 

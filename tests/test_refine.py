@@ -283,32 +283,38 @@ def _plugged_ball():
     eye = trimesh.Trimesh(eye.vertices, eye.faces[eye.triangles_center[:, 2] > 0.85])
     for m in (head, eye):
         m.remove_unreferenced_vertices()
-    return trimesh.util.concatenate([head, eye]), eye
+    return head, eye
 
 
-def test_a_body_that_plugs_a_hole_is_covered_where_it_shows():
+def test_a_body_that_plugs_a_hole_is_covered_where_it_shows(monkeypatch):
     """The spherical map keeps the ball and closes its hole; the lattice points on that fan move onto the
     dome (morph.hole_plugs): 90% of the dome's visible part within 0.5% of the diagonal of the lattice,
     against under a fifth (next to the rim) on the flat fan, without flipping a triangle; the points there
-    take the dome's faces as their attributes' source."""
+    take the dome's faces as their attributes' source. The same dome set beside the ball plugs nothing."""
+    import trimesh
+
     import morph.hole_plugs as hole_plugs
     from morph.flip_repair import flipped_faces
 
-    both, eye = _plugged_ball()
+    head, eye = _plugged_ball()
+    both = trimesh.util.concatenate([head, eye])
     mesh = _source(both)
     pts, _ = sample_surface(np.asarray(eye.vertices), np.asarray(eye.faces), 4000, seed=0)
     shows = pts[np.linalg.norm(pts, axis=1) > 1.0]
     sm, _ = sphere_mesh(*mesh.welded)
     plugs = hole_plugs.HolePlugs(sm, mesh.vertices, mesh.faces)
-    assert plugs.any and np.allclose(plugs.axis[plugs.radius > 0], [0, 0, 1], atol=0.05)
+    assert plugs.count == 1 and np.allclose(plugs.axis[plugs.radius > 0], [0, 0, 1], atol=0.05)
+    # the same dome beside the ball plugs nothing (a prop next to an open neck)
+    away = eye.copy()
+    away.apply_translation([2.5, 0, 0])
+    apart = _source(trimesh.util.concatenate([head, away]))
+    sm2, _ = sphere_mesh(*apart.welded)
+    assert not hole_plugs.HolePlugs(sm2, apart.vertices, apart.faces).any
     settings = FitSettings(rows=32, cols=64, up="z", refine_method="spherical")
     covered = {}
     for gap in (hole_plugs.PLUG_GAP, -1.0):      # -1: no hole counts as plugged, the fan stays flat
-        hole_plugs.PLUG_GAP = gap
-        try:
-            lat = fit(mesh, settings).lattice
-        finally:
-            hole_plugs.PLUG_GAP = 0.1
+        monkeypatch.setattr(hole_plugs, "PLUG_GAP", gap)
+        lat = fit(mesh, settings).lattice
         d = ClosestPointIndex(lat.positions, lat.faces).query(shows).distance
         covered[gap] = float((d <= 0.005 * mesh.diagonal).mean())
         if gap > 0:
