@@ -4,11 +4,11 @@ A character's eyes are often separate bodies seen through holes in the head (Suz
 open dome behind its socket, a third of it showing through the hole and standing out of it). The
 spherical map keeps the largest body and closes each hole by a flat fan (:mod:`morph.sphere_mesh`), so
 the lattice spans the socket flat and misses the eye it shows. Here a hole counts as **plugged** where
-the bodies left out come within ``PLUG_GAP`` of its radius along most of its rim (the median rim
-point): the left-out surface then fills the hole. A lattice point that the map puts on the fan of a
-plugged hole is moved along the hole's axis (the fan's mean normal, one direction for the whole hole,
-so that the points keep their order), forward or back, to the nearest point of a left-out body that
-the ray reaches within the hole's radius, where it takes that point's attributes. Rays are cast
+rays along its axis (the fan's mean normal), forward and back from most of the fan (``PLUG_SHARE``),
+reach a left-out body within the hole's radius: that body fills the hole as seen through it. A lattice
+point that the map puts on the fan of a plugged hole is moved along that axis (one direction for the
+whole hole, so that the points keep their order), forward or back, to the nearest point of a left-out
+body that the ray reaches within the hole's radius, where it takes that point's attributes. Rays are cast
 against the whole source, so a left-out body behind the head's own surface is not reached through it.
 The part of a plugged body hidden inside the kept one stays uncovered (the fit report says how much); a
 hole no left-out body plugs (an open neck) keeps its fan. Nothing moves on meshes of one body.
@@ -23,20 +23,20 @@ from __future__ import annotations
 
 import numpy as np
 
-from .closest import ClosestPointIndex
-
-#: a hole is plugged where the median of its rim's distances to the left-out bodies is at most this
-#: share of its radius (Suzanne's eye sockets: 0.04; a bucket's handle meets no hole)
-PLUG_GAP = 0.1
+#: a hole is plugged where rays along its axis from the centres of its fan's triangles and from its
+#: centre reach a left-out body within the hole's radius for at least this share of them (Suzanne's eye
+#: sockets: all; a handle across a hole, a strip of them; a prop beside a neck, none)
+PLUG_SHARE = 0.5
 
 
 class HolePlugs:
     """The plugged holes of a :class:`morph.sphere_mesh.SphereMesh` made from ``vertices``/``faces`` (the
-    source's faces, which the caster holds): per face of the repaired mesh, the radius ``radius`` ``(m,)``
+    source's faces, which ``caster`` holds; a callable that makes the caster, called only where a hole
+    and a left-out body are there to test): per face of the repaired mesh, the radius ``radius`` ``(m,)``
     of the plugged hole it closes (0 elsewhere) and that hole's axis ``axis`` ``(m, 3)`` (the fan's
     area-weighted normal: one direction per hole, so that the rays keep the points' order on the plug)."""
 
-    def __init__(self, sm, vertices: np.ndarray, faces: np.ndarray):
+    def __init__(self, sm, vertices: np.ndarray, faces: np.ndarray, caster):
         self.sm = sm
         self.triangles = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
         self.radius = np.zeros(len(sm.faces))
@@ -44,26 +44,39 @@ class HolePlugs:
         self.left_out = np.zeros(len(faces), dtype=bool)
         self.left_out[sm.left_out_faces] = True
         self.count = 0          # plugged holes
+        self.caster = None
         cap = np.flatnonzero(sm.source_face < 0)
         if not len(cap) or not len(sm.left_out_faces):
             return
-        near = ClosestPointIndex(vertices, np.asarray(faces)[sm.left_out_faces])
+        self.caster = caster()
         centre = sm.faces[cap, 2]
         for c in np.unique(centre):
             fan = cap[centre == c]
-            rim = sm.vertices[sm.faces[fan, 0]]
-            r = float(np.linalg.norm(rim - sm.vertices[c], axis=1).max())
-            if np.median(near.query(rim).distance) <= PLUG_GAP * r:
-                t = sm.vertices[sm.faces[fan]]
-                n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]).sum(axis=0)
-                self.radius[fan], self.axis[fan] = r, n / max(float(np.linalg.norm(n)), 1e-300)
+            t = sm.vertices[sm.faces[fan]]
+            n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]).sum(axis=0)
+            axis = n / max(float(np.linalg.norm(n)), 1e-300)
+            r = float(np.linalg.norm(t[:, 0] - sm.vertices[c], axis=1).max())
+            probe = np.concatenate([t.mean(axis=1), sm.vertices[c][None]])
+            if self._cast(probe, np.broadcast_to(axis, probe.shape), np.full(len(probe), r))[0].mean() >= PLUG_SHARE:
+                self.radius[fan], self.axis[fan] = r, axis
                 self.count += 1
+
+    def _cast(self, origins, axes, reach):
+        """Rays from ``origins`` along ``axes`` and back, up to ``reach``: per origin whether one reaches
+        a left-out body, and which ray (index into the hits) reached it first, and the hits."""
+        k = len(origins)
+        hits = self.caster.intersect(np.concatenate([origins, origins]), np.concatenate([axes, -axes]),
+                                     np.concatenate([reach, reach]))
+        ok = hits.hit & self.left_out[np.maximum(hits.face, 0)]
+        t_hit = np.where(ok, hits.t, np.inf).reshape(2, k)
+        way = np.argmin(t_hit, axis=0)
+        return np.isfinite(t_hit[way, np.arange(k)]), way * k + np.arange(k), hits
 
     @property
     def any(self) -> bool:
         return bool(self.radius.any())
 
-    def plug(self, positions: np.ndarray, faces: np.ndarray, caster):
+    def plug(self, positions: np.ndarray, faces: np.ndarray):
         """For points ``positions`` ``(k, 3)`` on faces ``faces`` ``(k,)`` of the repaired mesh: a mask of
         those moved onto a plugging body, and their positions, source faces and barycentrics there."""
         r = self.radius[faces]
@@ -71,17 +84,8 @@ class HolePlugs:
         moved = np.zeros(len(faces), dtype=bool)
         if not len(on):
             return moved, np.zeros((0, 3)), np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-        n = self.axis[faces[on]]
-        o = positions[on]
-        hits = caster.intersect(np.concatenate([o, o]), np.concatenate([n, -n]), np.concatenate([r[on], r[on]]))
-        k = len(on)
-        ok = hits.hit & self.left_out[np.maximum(hits.face, 0)]
-        t_hit = np.where(ok, hits.t, np.inf).reshape(2, k)
-        way = np.argmin(t_hit, axis=0)
-        found = np.isfinite(t_hit[way, np.arange(k)])
-        pick = way * k + np.arange(k)
+        found, pick, hits = self._cast(positions[on], self.axis[faces[on]], r[on])
         moved[on[found]] = True
         pick = pick[found]
         face, bary = hits.face[pick], hits.bary[pick]
         return moved, np.einsum("kj,kjd->kd", bary, self.triangles[face]), face, bary
-

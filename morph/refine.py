@@ -230,10 +230,11 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     closest = closest or ClosestPointIndex(mesh.vertices, mesh.faces)
 
     tree = spherical.centre_tree(s, f)
-    plugs = HolePlugs(sm, mesh.vertices, mesh.faces)
-    if plugs.any and caster is None:
+
+    def source_caster():
         from .raycast import MitsubaRayCaster
-        caster = MitsubaRayCaster(mesh.vertices, mesh.faces)
+        return caster if caster is not None else MitsubaRayCaster(mesh.vertices, mesh.faces)
+    plugs = HolePlugs(sm, mesh.vertices, mesh.faces, source_caster)
 
     def place(q):
         """Positions on the repaired mesh and the source face and barycentrics of their attributes."""
@@ -247,7 +248,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             sf[fill], pb[fill] = c.face, c.bary
             if plugs.any:   # ... or the body that plugs the hole, where one does
                 ids = np.flatnonzero(fill)
-                moved, p2, f2, b2 = plugs.plug(pos[ids], pf[ids], caster)
+                moved, p2, f2, b2 = plugs.plug(pos[ids], pf[ids])
                 ids = ids[moved]
                 pos[ids], sf[ids], pb[ids] = p2, f2, b2
         return pos, sf, pb

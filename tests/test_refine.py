@@ -302,24 +302,27 @@ def test_a_body_that_plugs_a_hole_is_covered_where_it_shows(monkeypatch):
     pts, _ = sample_surface(np.asarray(eye.vertices), np.asarray(eye.faces), 4000, seed=0)
     shows = pts[np.linalg.norm(pts, axis=1) > 1.0]
     sm, _ = sphere_mesh(*mesh.welded)
-    plugs = hole_plugs.HolePlugs(sm, mesh.vertices, mesh.faces)
+    from morph.raycast import MitsubaRayCaster
+
+    plugs = hole_plugs.HolePlugs(sm, mesh.vertices, mesh.faces, lambda: MitsubaRayCaster(mesh.vertices, mesh.faces))
     assert plugs.count == 1 and np.allclose(plugs.axis[plugs.radius > 0], [0, 0, 1], atol=0.05)
     # the same dome beside the ball plugs nothing (a prop next to an open neck)
     away = eye.copy()
     away.apply_translation([2.5, 0, 0])
     apart = _source(trimesh.util.concatenate([head, away]))
     sm2, _ = sphere_mesh(*apart.welded)
-    assert not hole_plugs.HolePlugs(sm2, apart.vertices, apart.faces).any
+    assert not hole_plugs.HolePlugs(sm2, apart.vertices, apart.faces,
+                                    lambda: MitsubaRayCaster(apart.vertices, apart.faces)).any
     settings = FitSettings(rows=32, cols=64, up="z", refine_method="spherical")
     covered = {}
-    for gap in (hole_plugs.PLUG_GAP, -1.0):      # -1: no hole counts as plugged, the fan stays flat
-        monkeypatch.setattr(hole_plugs, "PLUG_GAP", gap)
+    for gap in (hole_plugs.PLUG_SHARE, 2.0):      # 2: no hole counts as plugged, the fan stays flat
+        monkeypatch.setattr(hole_plugs, "PLUG_SHARE", gap)
         lat = fit(mesh, settings).lattice
         d = ClosestPointIndex(lat.positions, lat.faces).query(shows).distance
         covered[gap] = float((d <= 0.005 * mesh.diagonal).mean())
-        if gap > 0:
+        if gap < 1:
             on_eye = lat.face >= len(both.faces) - len(eye.faces)
             assert on_eye.sum() >= 20
             placed = (lat.positions, lat.face, lat.bary)
             assert not flipped_faces(placed, lat.faces, ClosestPointIndex(mesh.vertices, mesh.faces), mesh).any()
-    assert covered[0.1] >= 0.9 and covered[-1.0] <= 0.2, covered
+    assert covered[0.5] >= 0.9 and covered[2.0] <= 0.2, covered
