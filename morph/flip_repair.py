@@ -379,14 +379,25 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
              lambda: int(round(1e3 * np.maximum(0.0, ALIGN_COS - aligned).sum())), passes, _align_score, wide=False)
     # the report's own test on the triangles the round moved: it may not leave one flipped or thin
     touched = np.unique(incidence[np.flatnonzero(moved)].indices)
-    was, far = _flipped_exact(pos0, faces, touched, closest, source_normals)
     # nor one farther from the source than it was, beyond the F-score's 0.5% of the diagonal
-    # (with a margin, so that a rotated copy of the source undoes the same moves)
-    far = np.maximum(far, FAR_PCT / 100.0 * diagonal) + 1e-6 * diagonal
+    # (with a margin, so that a rotated copy of the source undoes the same moves): ``far``; the tests
+    # before the round are made only where they can decide (a face flipped now, or farther than the
+    # bound), so ``was``/``far`` are known there and unknown (False / inf) elsewhere
+    near_enough = FAR_PCT / 100.0 * diagonal
+    was, far = np.zeros(len(touched), dtype=bool), np.full(len(touched), np.inf)
+    known = np.zeros(len(touched), dtype=bool)
+
+    def before(need):
+        idx = np.flatnonzero(need & ~known)
+        if len(idx):
+            was[idx], d = _flipped_exact(pos0, faces, touched[idx], closest, source_normals)
+            far[idx] = np.maximum(d, near_enough) + 1e-6 * diagonal
+            known[idx] = True
     reverted = 0
     now, dist = _flipped_exact(pos, faces, touched, closest, source_normals)
     flipped[touched] |= now
     while len(touched):
+        before(flipped[touched] | (dist > near_enough + 1e-6 * diagonal))
         new = touched[(flipped[touched] & ~was) | (thin[touched] & ~thin0[touched]) | (dist > far)]
         back = np.zeros(n, dtype=bool)
         back[faces[new].ravel()] = True
