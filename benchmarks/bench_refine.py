@@ -5,12 +5,18 @@ angle >= 2 degrees, the refinement's time and method (``sph``: spherical map, ``
 the reason); the paper's stage alone and refined, and whether each tier's thresholds hold (time: at
 most 1 s for meshes up to 20k triangles).
 
-    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py
+    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py [--repeat N]
+
+The time is that of the refinement alone, after one untimed refinement (the first one in a process also
+pays for imports and caches: 0-400 ms more on Duck here); ``--repeat N`` refines each mesh N times and
+prints the median time (run-to-run spread on this 2-core machine: about 10%).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import numpy as np
 
 from assets import ASSETS  # benchmarks/assets.py
 STAR = ["khronos_duck/Duck.glb", "threejs_leeperrysmith/LeePerrySmith.glb", "keenan_crane/spot/spot_triangulated.obj",
@@ -62,12 +68,18 @@ def figures(d: dict, q: dict, r: dict) -> str:
 
 
 def main() -> None:
+    import argparse
+
     from morph.fit import fit
     from morph.fit_file import topology_warnings
     from morph.mesh_io import load_mesh
     from morph.report import fit_report
     from morph.settings import FitSettings
 
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeat", type=int, default=1, help="refinements per mesh; the median time is printed")
+    repeat = parser.parse_args().repeat
+    fit(load_mesh(ASSETS / STAR[0]), FitSettings(refine=True))      # warm-up, untimed
     print(f"{'mesh':24} {'stage':7} {'chamf%':>7} {'haus%':>6} {'F@.5%':>6} {'nrm':>5} {'uncov':>6} {'flip':>5} "
           f"{'degen':>5} {'ang>=2':>6} {'ms':>6} method / thresholds")
     for tier, names, limits in (("star-like", STAR, STAR_LIMITS), ("concave/limbs", HARD, HARD_LIMITS),
@@ -79,6 +91,10 @@ def main() -> None:
                 res = fit(mesh, FitSettings(refine=refine))
                 rep = fit_report(mesh, res.lattice, res.stats)
                 d, q, r = rep["distance"], rep["quality"], res.stats.refine
+                if refine and repeat > 1:
+                    times = [r["time_ms"]] + [fit(mesh, FitSettings(refine=True)).stats.refine["time_ms"]
+                                              for _ in range(repeat - 1)]
+                    r = {**r, "time_ms": float(np.median(times))}
                 how = ""
                 if refine:
                     how = method_label(r) + ("" if limits is None else "  " + verdict(d, q, limits, r, len(mesh.faces)))
