@@ -313,8 +313,9 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
 #: where the flip repair leaves flipped triangles, the lattice is relaxed within this many grid rings of
 #: them, and repaired again (kept if fewer are left) ...
 LOCAL_RELAX_RINGS = 8
-#: ... unless that region holds more than this share of the lattice's points: relaxing that much of it
-#: would move the layout the models share (the triceratops' legs: 42%)
+#: ... or fewer, the most whose region holds at most this share of the lattice's points: relaxing more
+#: of it would move the layout the models share (the triceratops' legs at 8 rings: 42%; with fewer
+#: rings its flipped triangles go 55 -> 46, penguin's pole fan 8 -> 7); none where one ring holds more
 LOCAL_RELAX_MAX_SHARE = 0.1
 #: relaxation steps of that local relaxation
 LOCAL_RELAX_ITERATIONS = 10
@@ -350,9 +351,15 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
     region = np.zeros(len(qr), dtype=bool)
     region[faces[flipped_faces(out, faces, closest, mesh)].ravel()] = True
     adj = spherical.adjacency(faces, len(qr))
-    region = spherical.dilate(adj, region, LOCAL_RELAX_RINGS)
+    # the widest of 1..LOCAL_RELAX_RINGS rings around them that holds at most LOCAL_RELAX_MAX_SHARE
+    rings = 0
+    while rings < LOCAL_RELAX_RINGS:
+        wider = spherical.dilate(adj, region, 1)
+        if rings and wider.mean() > LOCAL_RELAX_MAX_SHARE:
+            break
+        region, rings = wider, rings + 1
     share = float(region.mean())
-    mend["local_relax"] = {"points_share": share, "kept": False}
+    mend["local_relax"] = {"points_share": share, "rings": rings, "kept": False}
     if share > LOCAL_RELAX_MAX_SHARE:
         return out, mend, qr
     q2, placed2, _ = relax_density(qr, out, faces, place, density, region & movable,
@@ -360,7 +367,7 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
     out2, mend2 = repair_flips(q2, placed2, faces, place, closest, mesh, movable)
     if mend2["flipped_after"] >= mend["flipped_after"]:
         return out, mend, qr
-    mend2["local_relax"] = {"points_share": share, "kept": True, "flipped_before": mend["flipped_after"]}
+    mend2["local_relax"] = {"points_share": share, "rings": rings, "kept": True, "flipped_before": mend["flipped_after"]}
     mend2["flipped_before"], mend2["thin_before"] = mend["flipped_before"], mend["thin_before"]
     return out2, mend2, q2
 
