@@ -383,7 +383,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     # (with a margin, so that a rotated copy of the source undoes the same moves): ``far``; the tests
     # before the round are made only where they can decide (a face flipped now, or farther than the
     # bound), so ``was``/``far`` are known there and unknown (False / inf) elsewhere
-    near_enough = FAR_PCT / 100.0 * diagonal
+    near_enough, margin = FAR_PCT / 100.0 * diagonal, 1e-6 * diagonal
     was, far = np.zeros(len(touched), dtype=bool), np.full(len(touched), np.inf)
     known = np.zeros(len(touched), dtype=bool)
 
@@ -391,13 +391,13 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         idx = np.flatnonzero(need & ~known)
         if len(idx):
             was[idx], d = _flipped_exact(pos0, faces, touched[idx], closest, source_normals)
-            far[idx] = np.maximum(d, near_enough) + 1e-6 * diagonal
+            far[idx] = np.maximum(d, near_enough) + margin
             known[idx] = True
     reverted = 0
     now, dist = _flipped_exact(pos, faces, touched, closest, source_normals)
     flipped[touched] |= now
     while len(touched):
-        before(flipped[touched] | (dist > near_enough + 1e-6 * diagonal))
+        before(flipped[touched] | (dist > near_enough + margin))
         new = touched[(flipped[touched] & ~was) | (thin[touched] & ~thin0[touched]) | (dist > far)]
         back = np.zeros(n, dtype=bool)
         back[faces[new].ravel()] = True

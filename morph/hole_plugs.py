@@ -37,8 +37,7 @@ class HolePlugs:
     area-weighted normal: one direction per hole, so that the rays keep the points' order on the plug)."""
 
     def __init__(self, sm, vertices: np.ndarray, faces: np.ndarray, caster):
-        self.sm = sm
-        self.triangles = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+        self.vertices, self.faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
         self.radius = np.zeros(len(sm.faces))
         self.axis = np.zeros((len(sm.faces), 3))
         self.left_out = np.zeros(len(faces), dtype=bool)
@@ -88,4 +87,4 @@ class HolePlugs:
         moved[on[found]] = True
         pick = pick[found]
         face, bary = hits.face[pick], hits.bary[pick]
-        return moved, np.einsum("kj,kjd->kd", bary, self.triangles[face]), face, bary
+        return moved, np.einsum("kj,kjd->kd", bary, self.vertices[self.faces[face]]), face, bary
