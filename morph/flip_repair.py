@@ -41,7 +41,8 @@ and the best of the three, are what make it leave alone a triangle across a shar
 octagon edges), which no move can straighten (spot's normals 8.3 -> 7.1 degrees, the Vase's 5.1 -> 4.8;
 with the mean smooth normal as the target the Vase's got worse, 5.4). Every triangle it moved is then checked by the report's own tests: a move is
 undone where it left a triangle flipped or thin that was not, or its centre farther than 0.5% of the
-diagonal from the source where it was nearer (LeePerrySmith's Hausdorff otherwise 1.3 -> 2.5%).
+diagonal from the source where it was nearer (LeePerrySmith's Hausdorff otherwise 1.3 -> 2.5%), or
+folded on the sphere (where a corner went back beside a neighbour that kept its move).
 """
 
 from __future__ import annotations
@@ -333,7 +334,8 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 score = np.concatenate([x[2] for x in parts])
                 nv, nc = score.shape
                 best = np.argmin(score, axis=1)
-                gain = score[np.arange(nv), 0] - score[np.arange(nv), best]
+                with np.errstate(invalid="ignore"):     # (inf - inf: every candidate folds; best is 0, no move)
+                    gain = score[np.arange(nv), 0] - score[np.arange(nv), best]
                 settled[verts[(best == 0) | (gain < MIN_GAIN)]] = True
                 for i in np.argsort(-np.round(gain, 6), kind="stable"):
                     v = verts[i]
@@ -341,7 +343,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                         continue     # only moves that unflip, mend a thin triangle or bring a flipped one nearer
                     taken[v] = True
                     blocked[v] = True
-                    blocked[adj[v].indices] = True
+                    blocked[adj.indices[adj.indptr[v]:adj.indptr[v + 1]]] = True
                     q[v] = cands[i, best[i]]
                     pick = i * nc + best[i]
                     pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
@@ -398,7 +400,9 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     flipped[touched] |= now
     while len(touched):
         before(flipped[touched] | (dist > near_enough + margin))
-        new = touched[(flipped[touched] & ~was) | (thin[touched] & ~thin0[touched]) | (dist > far)]
+        # (and a face folded on the sphere: a corner moved back beside a neighbour that kept its move)
+        new = touched[(flipped[touched] & ~was) | (thin[touched] & ~thin0[touched]) | (dist > far)
+                      | sphere_flips(q, faces[touched])]
         back = np.zeros(n, dtype=bool)
         back[faces[new].ravel()] = True
         back &= moved

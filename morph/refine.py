@@ -329,8 +329,8 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density)
     :mod:`morph.lattice_relax` with ``density``) and repaired again, kept if fewer are left (blub's two
     on its tail, where the map left triangles of 7% of the diagonal: 2 -> 0); then the repair's
     alignment round (``ALIGN_PASSES``). Returns the placement and the repair's stats, with
-    ``"local_relax"``: what the local step did (None where none was left), and ``"align"``: the
-    alignment round's stats and time."""
+    ``"local_relax"``: what the local step did (None where none was left), ``"align"``: the alignment
+    round's stats and time, and ``"sphere_folds"``: lattice faces folded on the sphere (0)."""
     faces = lattice.faces
     qr = q.copy()
     out, mend = repair_flips(qr, placed, faces, place, closest, mesh, movable)
@@ -342,6 +342,8 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density)
     out, mend["align"] = repair_flips(qr, out, faces, place, closest, mesh, movable, passes=ALIGN_PASSES, align=True,
                                       diagonal=frame_diagonal(mesh, lattice))
     mend["align"]["time_ms"] = (time.perf_counter() - t0) * 1e3
+    # (the grid must not fold on the sphere: every round keeps it so)
+    mend["sphere_folds"] = int(spherical.sphere_flips(qr, faces).sum())
     return out, mend
 
 

@@ -171,6 +171,9 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     align = mend["align"]
     assert align["moved"] > 0 and 10 * align["misaligned_after"] <= 7 * align["misaligned_before"], align
     assert rep["distance"]["normal_deviation_deg"]["mean"] <= 8.0, rep["distance"]["normal_deviation_deg"]
+    # no round leaves the grid folded on the sphere (the alignment round's undoing of one corner beside
+    # a neighbour that kept its move left one fold on spot)
+    assert mend["sphere_folds"] == 0
 
 
 def _capsule_source(height: float, radius: float) -> SourceMesh:
