@@ -83,6 +83,15 @@ def _subdivision_barycentrics(n: int) -> np.ndarray:
     return np.stack([1 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], axis=1)
 
 
+#: a site covers at most this share of the mesh's diagonal: a low-poly mesh's big faces are split, so that
+#: the proof below holds among the first nearest sites (the quaternius Vase's faces are 11% of its
+#: diagonal across: of the queries at its lattice's face centres, 7% were proven among the first 16
+#: sites, then 72%, and a query of them all took 237 ms instead of 676; its fit report about 2.4 ->
+#: 1.8 s). The distances are the same; where a closest point lies on an edge, which of its two faces is
+#: named can change (the paper stage's Vase lattice: 296 -> 293 faces counted flipped)
+SITE_SHARE = 0.04
+
+
 class ClosestPointIndex:
     """Reusable closest-point structure over one triangle mesh.
 
@@ -101,7 +110,9 @@ class ClosestPointIndex:
         self.tri = tri
         centroid = tri.mean(axis=1)
         radius = np.linalg.norm(tri - centroid[:, None], axis=2).max(axis=1)
-        site_r = max(float(np.percentile(radius, 50)), float(radius.max()) / max_split, 1e-300)
+        diagonal = float(np.linalg.norm(self.vertices.max(axis=0) - self.vertices.min(axis=0))) if len(tri) else 0.0
+        site_r = max(min(float(np.percentile(radius, 50)), SITE_SHARE * diagonal),
+                     float(radius.max()) / max_split, 1e-300)
         level = np.clip(np.ceil(radius / site_r).astype(np.int64), 1, max_split)
         sites, owner = [centroid[level == 1]], [np.flatnonzero(level == 1)]
         for n in np.unique(level[level > 1]):
