@@ -43,6 +43,15 @@ with the mean smooth normal as the target the Vase's got worse, 5.4). Every tria
 undone where it left a triangle flipped or thin that was not, or its centre farther than 0.5% of the
 diagonal from the source where it was nearer (LeePerrySmith's Hausdorff otherwise 1.3 -> 2.5%), or
 folded on the sphere (where a corner went back beside a neighbour that kept its move).
+
+``repair_flips(..., creases=arcs)``, run after it, is the **crease round**, the same with other
+candidates and another score: the corners of triangles that deviate from the facets their corners lie
+on (:func:`_crease_deviation`: 0 for a triangle within one facet, a corner on an edge counting for both
+of its faces) try the nearest points of the crease arcs around them (:mod:`morph.creases`; at most
+three quarters of a grid spacing away), scored by that deviation. A faceted model's triangles then each
+lie in one facet (the Vase's octagon edges: 3860 -> 1685 triangles off by more than 5 degrees, normals
+4.8 -> 2.9 degrees; a box 1.35 -> 0.25), and on smooth models the coarse tessellation's edges count too
+(spot 7.1 -> 5.5). The same check by the report's tests ends it.
 """
 
 from __future__ import annotations
@@ -89,6 +98,15 @@ FAR_PCT = 0.5
 #: the alignment round's candidates: 8 directions on one ring (in grid spacings), and the neighbours' mean
 ALIGN_RINGS = (0.3,)
 ALIGN_DIRECTIONS = 8
+#: the crease round takes the corners of triangles whose :func:`_crease_deviation` exceeds this ...
+CREASE_DEVIATION = 1.0 - np.cos(np.radians(5.0))
+#: ... and tries the nearest points of this many crease arcs around each, within this many grid spacings
+CREASE_SNAPS = 2
+CREASE_REACH = 0.75
+#: ... weighing the triangles' deviation so, against a move's length in grid spacings
+CREASE_WEIGHT = 30.0
+#: a corner whose barycentric is at most this lies on the edge opposite it
+EDGE_BARY = 1e-9
 #: corners scored at once (bounds the memory of the closest-point queries)
 CHUNK = 256
 
@@ -130,18 +148,24 @@ def flipped_faces(placed: tuple, faces: np.ndarray, closest, mesh) -> np.ndarray
     return _flipped(placed[0], placed[1], faces, np.arange(len(faces)), closest, mesh.face_normals())
 
 
-def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings, directions=None):
-    """Candidates ``(v, c, 3)`` on the sphere for the corners ``verts`` (no move, the grid neighbours'
-    mean, rings in the tangent plane), their placement, each corner's move in grid spacings ``(v, c)``,
-    and their incident triangles with the corner moved to each candidate: ``slot (pairs,)`` (which
-    corner), the triangles ``tri (pairs, 3)``, and per candidate ``(c, pairs, 3, ...)`` the corners'
-    positions, directions, source faces and barycentrics."""
-    nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
+def _grid_spacing(verts, q, adj) -> np.ndarray:
+    """The mean distance on the sphere ``(v,)`` of the points ``verts`` from their grid neighbours."""
     count = adj.indptr[verts + 1] - adj.indptr[verts]
     owner = np.repeat(np.arange(len(verts)), count)
     nbrs = adj.indices[np.repeat(adj.indptr[verts], count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)]
-    spacing = np.bincount(owner, weights=np.linalg.norm(q[nbrs] - q[verts[owner]], axis=1),
-                          minlength=len(verts)) / np.maximum(count, 1)
+    return np.bincount(owner, weights=np.linalg.norm(q[nbrs] - q[verts[owner]], axis=1),
+                       minlength=len(verts)) / np.maximum(count, 1)
+
+
+def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings, directions=None, given=None):
+    """Candidates ``(v, c, 3)`` on the sphere for the corners ``verts`` (no move, the grid neighbours'
+    mean, rings in the tangent plane; or no move and the directions ``given (v, c - 1, 3)``), their
+    placement, each corner's move in grid spacings ``(v, c)``, and their incident triangles with the
+    corner moved to each candidate: ``slot (pairs,)`` (which corner), the triangles ``tri (pairs, 3)``,
+    and per candidate ``(c, pairs, 3, ...)`` the corners' positions, directions, source faces and
+    barycentrics."""
+    nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
+    spacing = _grid_spacing(verts, q, adj)
     # the tangent frame from the grid (toward the first neighbour): turns with the source
     first = q[adj.indices[adj.indptr[verts]]] - q[verts]
     t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
@@ -153,7 +177,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
         for k in range(directions):
             a = 2 * np.pi * k / directions
             cands.append(q[verts] + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
-    cands = np.stack(cands, axis=1)                                   # (v, c, 3)
+    cands = np.stack(cands, axis=1) if given is None else np.concatenate([q[verts][:, None], given], axis=1)  # (v, c, 3)
     cands /= np.linalg.norm(cands, axis=2, keepdims=True)
     nv, nc = cands.shape[:2]
     cpos, cface, cbary = place(cands.reshape(-1, 3))
@@ -266,8 +290,49 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     return cands, placed, score
 
 
+def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndarray:
+    """Cosines ``(..., 3)`` of triangle normals ``nrm (..., 3)`` with their corners' source faces
+    ``cface (..., 3)``, a corner on an edge (barycentrics ``cbary (..., 3, 3)``) taking the better of
+    the edge's two faces: a point on a crease belongs to both facets."""
+    cos = np.einsum("...d,...jd->...j", nrm, source_normals[cface])
+    for k in range(3):
+        other = across[cface, (k + 1) % 3]          # the face across the edge opposite corner k
+        on = (cbary[..., k] <= EDGE_BARY) & (other >= 0)
+        if on.any():
+            cos = np.where(on, np.maximum(cos, np.einsum("...d,...jd->...j", nrm, source_normals[np.maximum(other, 0)])), cos)
+    return cos
+
+
+def _crease_deviation(nrm, cface, cbary, source_normals, across) -> np.ndarray:
+    """A triangle's deviation from the facets its corners lie on: the sum over its corners of one
+    less the cosine of :func:`_corner_cosines_either` (0 for a triangle within one facet)."""
+    return (1.0 - _corner_cosines_either(nrm, cface, cbary, source_normals, across)).sum(axis=-1)
+
+
+def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings,
+                  creases=None):
+    """Like :func:`_align_score`, for the crease round (module doc): the candidates are the nearest
+    points of the crease arcs around each corner (:meth:`morph.creases.CreaseArcs.project`), within
+    ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`."""
+    source_normals, _, _, across = normals[:4]
+    snaps, _ = creases.project(q[verts], sface[verts], CREASE_SNAPS)
+    cands, placed, move, slot, _, t3, ts, cf, cb = _candidates(
+        verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps)
+    nv, nc = move.shape
+    fold, least = _fold_and_angle(t3, ts)
+    best = _corner_cosines_either(_normals(t3), cf, cb, source_normals, across)
+    risk = best.min(axis=-1) < 0
+    thin = least < MIN_ANGLE_DEG
+    per = lambda x: _per(slot, nv, x)   # noqa: E731
+    far = move > CREASE_REACH
+    score = np.where((per(fold) > 0) | far, np.inf, 1e4 * per(risk) + 1e2 * per(thin)
+                     + np.round(CREASE_WEIGHT * per((1.0 - best).sum(axis=-1)) + move, 6))
+    return cands, placed, score
+
+
 def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
-                 passes: int = 24, align: bool = False, diagonal: float | None = None) -> tuple[tuple, dict]:
+                 passes: int = 24, align: bool = False, diagonal: float | None = None,
+                 creases=None) -> tuple[tuple, dict]:
     """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere, and ``placed``:
     ``place(q)``, where ``place(q) -> (positions, face, bary)`` puts directions on the source ``mesh``
     (``closest`` is its closest-point index);
@@ -277,11 +342,18 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     passes of the flipped-only and of the flipped-and-thin rounds). ``align=True``: the alignment round
     only (module doc), ``passes`` of it, returning ``{"misaligned_before", "misaligned_after", "passes",
     "moved", "reverted"}`` (triangles under ``ALIGN_COS``; points it moved, and moves it undid);
+    ``creases`` (a :class:`morph.creases.CreaseArcs` of the map): the crease round instead (module doc),
+    with ``{"straddling_before", "straddling_after", ...}`` in place of the misaligned counts;
     ``diagonal``: its unit of length (that of the source's box in the lattice frame, so that a rotated
     copy takes the same moves; the source's own by default)."""
+    from functools import partial
+
     from scipy.sparse import coo_matrix
 
     from .lattice import face_incidence, vertex_normals
+
+    crease = creases is not None
+    align = align or crease      # (the crease round is an alignment round with its own candidates and score)
 
     source_normals = mesh.face_normals()
     wv, smooth_faces = mesh.welded
@@ -308,25 +380,31 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     def refresh(near, flips):
         """The masks of the faces ``near`` after their corners moved (``flips``: the cheap flip test too)."""
         thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
-        if align:
+        if crease:
+            aligned[near] = -_crease_deviation(_normals(pos[faces[near]]), sface[faces[near]], sbary[faces[near]],
+                                               source_normals, across)
+        elif align:
             aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
         if flips:
             flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
 
-    def run(bad, count, passes, scorer=_score, wide=True):
-        """Passes over the corners of the faces ``bad()`` until ``count()`` stalls; returns the passes."""
+    def run(bad, count, passes, scorer=_score, wide=True, chunk=CHUNK, within=None):
+        """Passes over the corners of the faces ``bad()`` until ``count()`` stalls; returns the passes.
+        ``within(verts)``: the corners among ``verts`` that have a candidate (all where None)."""
         rings, best_count, stale = RINGS, count(), 0
         settled = np.zeros(n, dtype=bool)    # scored with its neighbours where they are now: no move
         p = 0
         for p in range(1, passes + 1):
             verts = np.unique(faces[bad()].ravel())
             verts = verts[movable[verts] & ~settled[verts]]
+            if within is not None:
+                verts = within(verts)
             # scored in chunks: the closest-point queries of all candidates at once can be large
             taken = np.zeros(n, dtype=bool)
             blocked = np.zeros(n, dtype=bool)
             if len(verts):
-                parts = [scorer(verts[c:c + CHUNK], q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings)
-                         for c in range(0, len(verts), CHUNK)]
+                parts = [scorer(verts[c:c + chunk], q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings)
+                         for c in range(0, len(verts), chunk)]
                 cands = np.concatenate([x[0] for x in parts])
                 cpos = np.concatenate([x[1][0] for x in parts])
                 cface = np.concatenate([x[1][1] for x in parts])
@@ -374,11 +452,28 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                                      "thin_before": thin_before, "thin_after": int(thin.sum()),
                                      "moved": int(moved.sum()), "passes": p, "thin_passes": p2}
     # the alignment round: triangles turned away from their corners' faces by more than ALIGN_COS
-    aligned = _alignment(pos[faces], sface[faces], source_normals)
-    misaligned_before = int((aligned < ALIGN_COS).sum())
+    if crease:   # (aligned: minus the deviation, so that the tests below read the same)
+        aligned = -_crease_deviation(_normals(pos[faces]), sface[faces], sbary[faces], source_normals, across)
+        limit = -CREASE_DEVIATION
+        # only triangles with a corner on a face with a crease around it (the others have no candidates)
+        near = lambda: creases.near_face[sface[faces]].any(axis=1)   # noqa: E731
+        bad = lambda: (aligned < limit) & near()   # noqa: E731
+        count = lambda: int(round(1e3 * np.maximum(0.0, -aligned[near()]).sum()))   # noqa: E731
+        scorer = partial(_crease_score, creases=creases)
+
+        def within(verts):     # a crease arc within reach (the move's own measure, :func:`_candidates`)
+            _, ang = creases.project(q[verts], sface[verts], 1)
+            # (the chord of that angle against the spacing: the candidate's move in grid spacings)
+            return verts[2 * np.sin(0.5 * np.minimum(ang[:, 0], np.pi)) <= CREASE_REACH * _grid_spacing(verts, q, adj)]
+    else:
+        aligned = _alignment(pos[faces], sface[faces], source_normals)
+        limit = ALIGN_COS
+        bad = lambda: aligned < limit   # noqa: E731
+        count = lambda: int(round(1e3 * np.maximum(0.0, ALIGN_COS - aligned).sum()))   # noqa: E731
+        scorer, within = _align_score, None
+    misaligned_before = int((aligned < limit).sum())
     q0, pos0, sface0, sbary0, thin0 = q.copy(), pos.copy(), sface.copy(), sbary.copy(), thin.copy()
-    p3 = run(lambda: aligned < ALIGN_COS,
-             lambda: int(round(1e3 * np.maximum(0.0, ALIGN_COS - aligned).sum())), passes, _align_score, wide=False)
+    p3 = run(bad, count, passes, scorer, wide=False, chunk=CHUNK * (4 if crease else 1), within=within)
     # the report's own test on the triangles the round moved: it may not leave one flipped or thin
     touched = np.unique(incidence[np.flatnonzero(moved)].indices)
     # nor one farther from the source than it was, beyond the F-score's 0.5% of the diagonal
@@ -416,6 +511,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         # the report's tests again where a corner went back (all of them among the touched faces)
         now, dist[np.searchsorted(touched, near)] = _flipped_exact(pos, faces, near, closest, source_normals)
         flipped[near] |= now
-    return (pos, sface, sbary), {"misaligned_before": misaligned_before,
-                                 "misaligned_after": int((aligned < ALIGN_COS).sum()), "passes": p3,
+    label = "straddling" if crease else "misaligned"
+    return (pos, sface, sbary), {f"{label}_before": misaligned_before,
+                                 f"{label}_after": int((aligned < limit).sum()), "passes": p3,
                                  "moved": int(moved.sum()), "reverted": reverted}

@@ -27,7 +27,9 @@ lattice through a **map from the sphere onto the source** whenever the source al
   corners moved on the sphere (:mod:`morph.flip_repair`); not where the envelope's lattice is kept.
   Where a few flipped ones are left, the lattice is relaxed within a few rings of them and repaired
   again (:func:`_repair`). Last, the corners of triangles turned more than 30 degrees from the surface
-  are moved where that lines them up (the repair's alignment round: spot's normals 8.3 -> 7.1 degrees).
+  are moved where that lines them up (the repair's alignment round: spot's normals 8.3 -> 7.1 degrees),
+  and the corners of triangles that stand across a crease of the source go onto it (the crease round,
+  :mod:`morph.creases`: Suzanne's normals 8.2 -> 6.4 degrees, the Vase's 4.8 -> 2.9).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
   Where another body plugs a hole of the kept one (eyes in their sockets), the lattice points on the
@@ -50,6 +52,7 @@ from .closest import ClosestPointIndex
 from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
 from .flip_repair import flipped_faces, repair_flips
+from .creases import CreaseArcs
 from .hole_plugs import HolePlugs
 from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
@@ -291,7 +294,8 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     if share > MAX_UNCOVERED and envelope_wins(share):    # the envelope's lattice is kept
         (positions, face, bary), mend = (x.copy() for x in placed), None
     else:
-        (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density)
+        arcs = CreaseArcs(s, f, v, source_face, len(mesh.faces), CREASE_DEG)
+        (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density, arcs)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
@@ -321,16 +325,21 @@ LOCAL_RELAX_MAX_SHARE = 0.1
 LOCAL_RELAX_ITERATIONS = 10
 #: passes of the flip repair's alignment round (:func:`morph.flip_repair.repair_flips`, ``align=True``)
 ALIGN_PASSES = 4
+#: creases sharper than this (degrees between the faces' normals) take lattice points onto them, in this
+#: many passes of the flip repair's crease round (:mod:`morph.creases`)
+CREASE_DEG = 10.0
+CREASE_PASSES = 4
 
 
-def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density) -> tuple[tuple, dict]:
+def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density, creases=None) -> tuple[tuple, dict]:
     """The flip repair (:mod:`morph.flip_repair`) of the lattice at directions ``q`` (placed: ``placed``);
     where it leaves a few flipped triangles, the lattice relaxed around them (``LOCAL_RELAX_*``,
     :mod:`morph.lattice_relax` with ``density``) and repaired again, kept if fewer are left (blub's two
     on its tail, where the map left triangles of 7% of the diagonal: 2 -> 0); then the repair's
-    alignment round (``ALIGN_PASSES``). Returns the placement and the repair's stats, with
-    ``"local_relax"``: what the local step did (None where none was left), ``"align"``: the alignment
-    round's stats and time, and ``"sphere_folds"``: lattice faces folded on the sphere (0)."""
+    alignment round (``ALIGN_PASSES``), and the crease round (``CREASE_PASSES``, where ``creases``, the
+    map's :class:`morph.creases.CreaseArcs`, has any). Returns the placement and the repair's stats, with
+    ``"local_relax"``: what the local step did (None where none was left), ``"align"`` and ``"creases"``:
+    the rounds' stats and times, and ``"sphere_folds"``: lattice faces folded on the sphere (0)."""
     faces = lattice.faces
     qr = q.copy()
     out, mend = repair_flips(qr, placed, faces, place, closest, mesh, movable)
@@ -342,6 +351,11 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density)
     out, mend["align"] = repair_flips(qr, out, faces, place, closest, mesh, movable, passes=ALIGN_PASSES, align=True,
                                       diagonal=frame_diagonal(mesh, lattice))
     mend["align"]["time_ms"] = (time.perf_counter() - t0) * 1e3
+    if creases is not None and creases.count:
+        t0 = time.perf_counter()
+        out, mend["creases"] = repair_flips(qr, out, faces, place, closest, mesh, movable, passes=CREASE_PASSES,
+                                            diagonal=frame_diagonal(mesh, lattice), creases=creases)
+        mend["creases"]["time_ms"] = (time.perf_counter() - t0) * 1e3
     # (the grid must not fold on the sphere: every round keeps it so)
     mend["sphere_folds"] = int(spherical.sphere_flips(qr, faces).sum())
     return out, mend

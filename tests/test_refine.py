@@ -176,6 +176,42 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     assert mend["sphere_folds"] == 0
 
 
+@pytest.mark.parametrize("shape", ["gem", "box"])
+def test_lattice_points_go_onto_the_creases_of_a_faceted_model(shape, monkeypatch):
+    """A faceted model (an icosahedron split once and squashed, 80 flat faces 20 degrees apart; a
+    box): the crease round puts lattice points on the edges between facets, so that the lattice's
+    triangles each lie in one facet. The mean normal deviation falls to a third or less of the fit
+    without that round (measured: gem 1.92 -> 0.55 degrees, box 1.35 -> 0.25), the Chamfer distance
+    too, with no triangle flipped or thin, and every point still on the source."""
+    import trimesh
+
+    import morph.refine as refine
+
+    tm = (trimesh.creation.icosphere(subdivisions=1).apply_scale((1.0, 0.75, 0.55)) if shape == "gem"
+          else trimesh.creation.box((1.0, 0.7, 1.3)))
+    tm.merge_vertices()
+    src = _source(tm)
+    reports = {}
+    for crease_deg in (180.0, refine.CREASE_DEG):     # no crease that sharp: the round is not run
+        monkeypatch.setattr(refine, "CREASE_DEG", crease_deg)
+        res = fit(src, FitSettings(refine=True))
+        reports[crease_deg] = (fit_report(src, res.lattice, res.stats), res)
+    (without, _), (rep, res) = reports[180.0], reports[refine.CREASE_DEG]
+    assert "creases" not in reports[180.0][1].stats.refine["flip_repair"]
+    rounds = res.stats.refine["flip_repair"]["creases"]
+    assert rounds["moved"] > 100 and 2 * rounds["straddling_after"] <= rounds["straddling_before"], rounds
+    nd, nd0 = rep["distance"]["normal_deviation_deg"]["mean"], without["distance"]["normal_deviation_deg"]["mean"]
+    assert 3 * nd <= nd0, (nd, nd0)
+    assert rep["distance"]["chamfer_pct"] < without["distance"]["chamfer_pct"]
+    assert rep["quality"]["flipped"] == 0 and rep["quality"]["degenerate"] == 0
+    assert rep["quality"]["share_min_angle_ge_2deg"] >= 0.99
+    assert res.stats.refine["flip_repair"]["sphere_folds"] == 0
+    # the points it moved lie on the source's edges (a barycentric of 0), exactly on the source
+    assert (res.lattice.bary.min(axis=1) <= 1e-9).mean() >= 0.03
+    d = ClosestPointIndex(src.vertices, src.faces).query(res.lattice.positions).distance
+    assert d.max() < 1e-9 * src.diagonal
+
+
 def _capsule_source(height: float, radius: float) -> SourceMesh:
     import trimesh
 

@@ -1,0 +1,87 @@
+"""The source's creases as arcs on the spherical map: where the flip repair's crease round
+(:func:`morph.flip_repair.repair_flips`, ``creases=``) puts lattice points onto a crease.
+
+A lattice triangle whose corners lie on two facets of a sharp edge stands across it, with a normal
+between the two: on a faceted model (the quaternius Triceratops, Suzanne) most of the fit's normal
+deviation is there (Triceratops: 64% of the lattice's area, 95% of the deviation). A lattice point on
+the crease itself belongs to both facets, so the triangles on either side of it each lie in one.
+
+The map (:mod:`morph.spherical`) is linear on each source triangle, seen from the centre of the sphere,
+so the image of a source edge is the great-circle arc between its two corners' directions: a direction
+on that arc is placed exactly on the edge, and one at an end of it exactly on the corner.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .spherical import cross, face_across, normalise
+
+
+class CreaseArcs:
+    """The creases (edges whose faces' normals differ by more than ``min_deg``) of the map's mesh
+    ``v, f`` (map ``s``; ``source_face``: each face's source face, -1 for faces that close a hole)."""
+
+    def __init__(self, s: np.ndarray, f: np.ndarray, v: np.ndarray, source_face: np.ndarray,
+                 source_faces: int, min_deg: float):
+        self.s, self.f = s, f
+        t = v[f]
+        n = normalise(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+        self.across = face_across(f)
+        other = np.maximum(self.across, 0)
+        cos = np.einsum("kd,kjd->kj", n, n[other])
+        # (per face and corner: the edge opposite that corner is a crease)
+        self.crease = (self.across >= 0) & (cos < np.cos(np.radians(min_deg))) & (source_face[other] >= 0)
+        self.crease &= (source_face >= 0)[:, None]
+        self.own = np.full(source_faces, -1, dtype=np.int64)
+        self.own[source_face[source_face >= 0]] = np.flatnonzero(source_face >= 0)
+        self.count = int(self.crease.sum()) // 2
+        # source faces with a crease among their edges or those of the faces across them
+        near = self.crease.any(axis=1)
+        near = near | (near[np.maximum(self.across, 0)] & (self.across >= 0)).any(axis=1)
+        self.near_face = np.zeros(source_faces, dtype=bool)
+        self.near_face[source_face[source_face >= 0]] = near[source_face >= 0]
+
+    def project(self, q: np.ndarray, source_face: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """For directions ``q (v, 3)`` placed on ``source_face (v,)``: the ``count`` nearest points
+        ``(v, count, 3)`` of the crease arcs of that face and the three across its edges, and their
+        angles from ``q`` ``(v, count)`` (``inf`` where there are fewer; the point is then ``q``)."""
+        k = self.own[np.maximum(source_face, 0)]
+        k = np.where(source_face >= 0, k, -1)
+        near = np.concatenate([k[:, None], np.where(k[:, None] >= 0, self.across[np.maximum(k, 0)], -1)], axis=1)
+        ok_face = near >= 0
+        fk = np.maximum(near, 0)                                           # (v, 4)
+        tri = self.f[fk]                                                   # (v, 4, 3)
+        a = np.stack([tri[:, :, (c + 1) % 3] for c in range(3)], axis=2)  # (v, 4, 3): edge opposite corner c
+        b = np.stack([tri[:, :, (c + 2) % 3] for c in range(3)], axis=2)
+        ok = self.crease[fk] & ok_face[:, :, None]
+        lo, hi = np.minimum(a, b).reshape(len(q), -1), np.maximum(a, b).reshape(len(q), -1)   # the same way round
+        ok = ok.reshape(len(q), -1)
+        pa, pb = self.s[lo], self.s[hi]                                    # (v, 12, 3)
+        qq = np.broadcast_to(q[:, None, :], pa.shape)
+        nrm = cross(pa, pb)
+        nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-300)
+        p = qq - np.einsum("ved,ved->ve", qq, nrm)[..., None] * nrm
+        p = p / np.maximum(np.linalg.norm(p, axis=-1, keepdims=True), 1e-300)
+        # beyond an end of the arc: that end (the source's corner)
+        inside = (np.einsum("ved,ved->ve", cross(pa, p), nrm) >= 0) & (np.einsum("ved,ved->ve", cross(p, pb), nrm) >= 0)
+        end = np.where((np.einsum("ved,ved->ve", qq, pa) >= np.einsum("ved,ved->ve", qq, pb))[..., None], pa, pb)
+        p = np.where(inside[..., None], p, end)
+        ang = np.arccos(np.clip(np.einsum("ved,ved->ve", qq, p), -1, 1))
+        ang = np.where(ok, ang, np.inf)
+        order = np.argsort(ang, axis=1, kind="stable")
+        p = np.take_along_axis(p, order[..., None], axis=1)
+        ang = np.take_along_axis(ang, order, axis=1)
+        # the same point twice (an edge of two of the faces, or two arcs clamped to one corner): once
+        dup = np.zeros(ang.shape, dtype=bool)
+        dup[:, 1:] = (p[:, 1:] == p[:, :-1]).all(axis=2)
+        ang = np.where(dup, np.inf, ang)
+        order = np.argsort(ang, axis=1, kind="stable")[:, :count]
+        p = np.take_along_axis(p, order[..., None], axis=1)
+        ang = np.take_along_axis(ang, order, axis=1)
+        p = np.where(np.isfinite(ang)[..., None], p, q[:, None, :])
+        if p.shape[1] < count:
+            pad = count - p.shape[1]
+            p = np.concatenate([p, np.repeat(q[:, None, :], pad, axis=1)], axis=1)
+            ang = np.concatenate([ang, np.full((len(q), pad), np.inf)], axis=1)
+        return p, ang
