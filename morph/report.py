@@ -174,5 +174,8 @@ def summary(report: dict) -> str:
             if m.get("align"):
                 a = m["align"]
                 notes.append(f"turned over 30 deg {a['misaligned_before']} -> {a['misaligned_after']}")
+            if m.get("creases"):
+                c = m["creases"]
+                notes.append(f"across creases {c['straddling_before']} -> {c['straddling_after']} ({c['moved']} points onto them)")
         lines.insert(2, "  refined: " + "; ".join([r["method"]] + notes))
     return "\n".join(lines)

@@ -1,6 +1,7 @@
 """Lattice files round-trip exactly; exports open in trimesh with the attributes they claim."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -130,5 +131,8 @@ def test_fit_summary_says_which_refinement_ran(tmp_path, assets, morph_cli):
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.strip().startswith("refined:"))
     assert "spherical map" in line and "flip repair" in line, line
+    # the Vase's octagon edges: the crease round puts lattice points onto them
+    moved = re.search(r"across creases (\d+) -> (\d+) \((\d+) points onto them\)", line)
+    assert moved and int(moved[2]) < int(moved[1]) and int(moved[3]) > 0, line
     r = morph_cli("fit", vase, "--rows", 32, "--cols", 64, "--stage", "paper", "-o", tmp_path / "p.npz")
     assert r.returncode == 0 and "refined:" not in r.stdout, r.stdout
