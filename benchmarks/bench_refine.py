@@ -1,7 +1,7 @@
 """Refinement benchmark (issue: faithful approximations of hard shapes). Prints, at 64x128, for the two
-tiers of meshes and the shapes a genus-0 lattice cannot cover: Chamfer, Hausdorff, F-score at 0.5%,
-mean normal deviation, uncovered area, flipped and degenerate faces, share of triangles with a minimum
-angle >= 2 degrees, the refinement's time and method (``sph``: spherical map, ``env``: envelope, with
+tiers of meshes, star-like ones of the same kind outside the issue's list, and the shapes a genus-0
+lattice cannot cover: Chamfer, Hausdorff, F-score at 0.5%, mean normal deviation, uncovered area,
+flipped and degenerate faces, share of triangles with a minimum angle >= 2 degrees, the refinement's time and method (``sph``: spherical map, ``env``: envelope, with
 the reason); the paper's stage alone and refined, and whether each tier's thresholds hold (time: at
 most 1 s for meshes up to 20k triangles).
 
@@ -22,6 +22,9 @@ from assets import ASSETS  # benchmarks/assets.py
 STAR = ["khronos_duck/Duck.glb", "threejs_leeperrysmith/LeePerrySmith.glb", "keenan_crane/spot/spot_triangulated.obj",
         "keenan_crane/blub/blub_triangulated.obj", "odedstein_meshes/penguin/penguin.obj", "khronos_suzanne/glTF/Suzanne.gltf"]
 HARD = ["quaternius/Vase/Vase.obj", "quaternius/Triceratops/Triceratops.obj", "quaternius/Male_Casual/Male_Casual.obj"]
+# the same kinds, not in the issue's list: a subdivision control mesh, a faceted bottle, a box
+MORE_STAR = ["odedstein_meshes/penguin/penguin_control_mesh.obj", "trimesh_models/fuze.obj",
+             "khronos_boxvertexcolors/BoxVertexColors.gltf"]
 OTHER = ["keenan_crane/bob/bob_tri.obj", "trimesh_models/octagonal_pocket.ply", "odedstein_meshes/cube/cube_no_bottom.obj",
          "quaternius/Bucket/Bucket.obj"]
 
@@ -83,6 +86,7 @@ def main() -> None:
     print(f"{'mesh':24} {'stage':7} {'chamf%':>7} {'haus%':>6} {'F@.5%':>6} {'nrm':>5} {'uncov':>6} {'flip':>5} "
           f"{'degen':>5} {'ang>=2':>6} {'ms':>6} method / thresholds")
     for tier, names, limits in (("star-like", STAR, STAR_LIMITS), ("concave/limbs", HARD, HARD_LIMITS),
+                                ("star-like, not in the issue's list", MORE_STAR, STAR_LIMITS),
                                 ("not genus-0 / open / bodies", OTHER, None)):
         print(f"-- {tier}")
         for rel in names:

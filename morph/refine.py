@@ -33,7 +33,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
   Where another body plugs a hole of the kept one (eyes in their sockets), the lattice points on the
-  hole's fan are moved onto it (:mod:`morph.hole_plugs`).
+  hole's fan are moved onto it (:mod:`morph.hole_plugs`). A source of a few hundred faces whose map
+  leaves too much uncovered is mapped again through its 1-to-4 split (:func:`_refine_split`).
 * **anything else** (several bodies, holes, handles, non-manifold edges): the envelope refinement of
   :mod:`morph.refine_envelope` (two-sided non-rigid ICP on the stage-1 lattice), and the fit report's
   uncovered share says what it leaves.
@@ -56,6 +57,7 @@ from .creases import CreaseArcs
 from .hole_plugs import HolePlugs
 from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
+from .source_split import split_levels, split_source, to_child, to_parent
 from .sphere_embed import progressive_embedding
 from .report import triangle_angles
 from . import spherical
@@ -388,6 +390,45 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
     return out2, mend2, q2
 
 
+#: a source with fewer faces than one per this many lattice points is coarse for the map's equalisation
+#: (a control mesh: the odedstein penguin's 398 faces for 8192 points); Triceratops' 1334 and Suzanne's
+#: 3936 are not (split, Triceratops' map covered no more, Suzanne's took a flipped triangle)
+COARSE_POINTS_PER_FACE = 8
+
+
+def _refine_split(mesh, lattice: Lattice, settings, out: Lattice, stats: dict, envelope_share) -> tuple[Lattice, dict]:
+    """Where the map of a coarse source (more than ``COARSE_POINTS_PER_FACE`` lattice points per face)
+    leaves more than ``MAX_UNCOVERED`` uncovered: the spherical refinement again on the source split
+    1-to-4 until there are two points per face or fewer (:mod:`morph.source_split`), kept where it
+    leaves at most ``RELAX_KEEP`` of the uncovered share; its points' faces and barycentrics are turned
+    back into the source's, and the attributes read there. Otherwise ``(out, stats)`` as they were."""
+    if len(mesh.faces) * COARSE_POINTS_PER_FACE > lattice.n_points:
+        return out, stats
+    levels = split_levels(len(mesh.faces), lattice.n_points)
+    split = split_source(mesh, levels)
+    sm, _ = sphere_mesh(*split.mesh.welded)
+    if sm is None:
+        return out, stats
+    face, bary = to_child(split, lattice.face, lattice.bary)
+    fine, fine_stats = refine_spherical(split.mesh, lattice.replace(face=face, bary=bary), settings, sm,
+                                        envelope_share=envelope_share)
+    if fine is None or fine_stats["uncovered_check"] >= RELAX_KEEP * stats["uncovered_check"]:
+        stats["split_uncovered_check"] = None if fine is None else fine_stats["uncovered_check"]
+        return out, stats
+    face, bary = to_parent(split, fine.face, fine.bary)
+    at = attributes_at(mesh, face, bary, settings.vertex_average)     # (every refined point has a face)
+    fine = fine.replace(face=face, bary=bary, normals=at.normals, colors=at.colors, uv=at.uv, color_case=at.case,
+                        material=at.material)
+    fine_stats["repairs"] = list(fine_stats["repairs"]) + [
+        f"the map was made on the source split 1-to-4 {levels} time(s) ({len(mesh.faces)} faces are few for "
+        f"{lattice.n_points} lattice points; on the source itself it left {100 * stats['uncovered_check']:.0f}% "
+        "uncovered)"]
+    fine_stats["split"] = {"levels": levels, "faces": len(split.mesh.faces), "uncovered_unsplit": stats["uncovered_check"],
+                           "time_ms": fine_stats["time_ms"]}
+    fine_stats["time_ms"] += stats["time_ms"]
+    return fine, fine_stats
+
+
 def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None,
            caster=None) -> tuple[Lattice, dict]:
     """Refine ``lattice`` onto ``mesh`` (module doc); returns ``(new lattice, stats dict)``. ``caster``: the
@@ -418,6 +459,8 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
             out, stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share, caster)
+            if out is not None and stats["uncovered_check"] > MAX_UNCOVERED:
+                out, stats = _refine_split(mesh, lattice, settings, out, stats, envelope_share)
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:

@@ -365,3 +365,46 @@ def test_a_body_that_plugs_a_hole_is_covered_where_it_shows(monkeypatch):
             placed = (lat.positions, lat.face, lat.bary)
             assert not flipped_faces(placed, lat.faces, ClosestPointIndex(mesh.vertices, mesh.faces), mesh).any()
     assert covered[0.5] >= 0.9 and covered[2.0] <= 0.2, covered
+
+
+def test_splitting_a_source_changes_no_point_of_its_surface():
+    """Splitting a source 1-to-4 changes no point of its surface: points placed on the split model by
+    their faces and barycentrics are where the same points are on the original, both ways."""
+    import trimesh
+
+    from morph.source_split import split_levels, split_source, to_child, to_parent
+
+    src = _source(trimesh.creation.icosphere(subdivisions=1).apply_scale((1.0, 0.75, 0.55)))
+    split = split_source(src, 2)
+    assert len(split.mesh.faces) == 16 * len(src.faces) and split_levels(len(src.faces), 8192) == 3
+    rng = np.random.default_rng(0)
+    face = rng.integers(0, len(src.faces), 500)
+    bary = rng.dirichlet(np.ones(3), 500)
+    on = lambda m, f, b: np.einsum("kj,kjd->kd", b, m.vertices[m.faces[f]])   # noqa: E731
+    cf, cb = to_child(split, face, bary)
+    assert (cb >= -1e-12).all() and np.allclose(cb.sum(axis=1), 1)
+    assert np.allclose(on(split.mesh, cf, cb), on(src, face, bary), atol=1e-12)
+    pf, pb = to_parent(split, cf, cb)
+    assert (pf == face).all() and np.allclose(pb, bary, atol=1e-12)
+    # the split's faces keep the winding: their normals are their parents'
+    assert np.allclose(split.mesh.face_normals(), src.face_normals()[split.parent], atol=1e-9)
+
+
+def test_a_control_mesh_gets_the_spherical_map_through_its_split(assets):
+    """The odedstein penguin's control mesh (398 faces for 8192 lattice points): on the source itself the
+    map's equalisation stalls and leaves 44% of the area uncovered (it went to the envelope: 521 flipped
+    triangles, Chamfer 0.13%); on the source split twice it covers the model, and the lattice's faces
+    and attributes are the source's own."""
+    mesh = load_mesh(assets / "odedstein_meshes/penguin/penguin_control_mesh.obj")
+    res = fit(mesh, FitSettings(refine=True))
+    r = res.stats.refine
+    assert "why_not_spherical" not in r, r.get("why_not_spherical")
+    assert r["split"]["levels"] == 2 and r["split"]["uncovered_unsplit"] > 0.3, r["split"]
+    assert any("split 1-to-4" in x for x in r["repairs"])
+    rep = fit_report(mesh, res.lattice, res.stats)
+    d = rep["distance"]
+    assert d["uncovered_area_share"] <= 0.03 and d["chamfer_pct"] <= 0.1 and d["fscore_0.5pct"]["f"] >= 0.95, d
+    lat = res.lattice
+    assert lat.face.max() < len(mesh.faces)
+    on = np.einsum("kj,kjd->kd", lat.bary, mesh.vertices[mesh.faces[lat.face]])
+    assert np.abs(on - lat.positions).max() < 1e-9 * mesh.diagonal
