@@ -398,11 +398,13 @@ COARSE_POINTS_PER_FACE = 8
 
 def _refine_split(mesh, lattice: Lattice, settings, out: Lattice, stats: dict, envelope_share) -> tuple[Lattice, dict]:
     """Where the map of a coarse source (more than ``COARSE_POINTS_PER_FACE`` lattice points per face)
-    leaves more than ``MAX_UNCOVERED`` uncovered: the spherical refinement again on the source split
+    leaves more than ``MAX_UNCOVERED`` uncovered, besides the bodies it left out (the bucket's handle:
+    no split can cover that): the spherical refinement again on the source split
     1-to-4 until there are two points per face or fewer (:mod:`morph.source_split`), kept where it
     leaves at most ``RELAX_KEEP`` of the uncovered share; its points' faces and barycentrics are turned
     back into the source's, and the attributes read there. Otherwise ``(out, stats)`` as they were."""
-    if len(mesh.faces) * COARSE_POINTS_PER_FACE > lattice.n_points:
+    if (len(mesh.faces) * COARSE_POINTS_PER_FACE > lattice.n_points
+            or stats["uncovered_check"] - stats["left_out_area_share"] <= MAX_UNCOVERED):   # (bodies left out)
         return out, stats
     levels = split_levels(len(mesh.faces), lattice.n_points)
     split = split_source(mesh, levels)
@@ -412,13 +414,19 @@ def _refine_split(mesh, lattice: Lattice, settings, out: Lattice, stats: dict, e
     face, bary = to_child(split, lattice.face, lattice.bary)
     fine, fine_stats = refine_spherical(split.mesh, lattice.replace(face=face, bary=bary), settings, sm,
                                         envelope_share=envelope_share)
-    if fine is None or fine_stats["uncovered_check"] >= RELAX_KEEP * stats["uncovered_check"]:
-        stats["split_uncovered_check"] = None if fine is None else fine_stats["uncovered_check"]
+    if fine is None:
+        stats["split_uncovered_check"] = None
+        return out, stats
+    # (measured on the source's own samples, as the map's was)
+    share = uncovered_share(mesh, fine)
+    if share >= RELAX_KEEP * stats["uncovered_check"]:
+        stats["split_uncovered_check"] = share
         return out, stats
     face, bary = to_parent(split, fine.face, fine.bary)
     at = attributes_at(mesh, face, bary, settings.vertex_average)     # (every refined point has a face)
     fine = fine.replace(face=face, bary=bary, normals=at.normals, colors=at.colors, uv=at.uv, color_case=at.case,
                         material=at.material)
+    fine_stats["uncovered_check"] = share
     fine_stats["repairs"] = list(fine_stats["repairs"]) + [
         f"the map was made on the source split 1-to-4 {levels} time(s) ({len(mesh.faces)} faces are few for "
         f"{lattice.n_points} lattice points; on the source itself it left {100 * stats['uncovered_check']:.0f}% "
