@@ -10,7 +10,7 @@ setup:
 	.venv/bin/pip install -e '.[test]'
 
 test:
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses=4
 
 demo:
 	$(PY) -m morph.cli demo -o out/demo
