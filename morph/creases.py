@@ -19,13 +19,13 @@ from .spherical import cross, face_across, normalise
 
 
 class CreaseArcs:
-    """The creases (edges whose faces' normals differ by more than ``min_deg``) of the map's mesh
-    ``v, f`` (map ``s``; ``source_face``: each face's source face, -1 for faces that close a hole)."""
+    """The creases (edges whose faces' normals differ by more than ``min_deg``) of the map's mesh ``sm``
+    (a :class:`morph.sphere_mesh.SphereMesh`, of a source with ``source_faces`` faces; map ``s``)."""
 
-    def __init__(self, s: np.ndarray, f: np.ndarray, v: np.ndarray, source_face: np.ndarray,
-                 source_faces: int, min_deg: float):
+    def __init__(self, s: np.ndarray, sm, source_faces: int, min_deg: float):
+        f, source_face = sm.faces, sm.source_face
         self.s, self.f = s, f
-        t = v[f]
+        t = sm.vertices[f]
         n = normalise(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
         self.across = face_across(f)
         other = np.maximum(self.across, 0)
@@ -33,14 +33,12 @@ class CreaseArcs:
         # (per face and corner: the edge opposite that corner is a crease)
         self.crease = (self.across >= 0) & (cos < np.cos(np.radians(min_deg))) & (source_face[other] >= 0)
         self.crease &= (source_face >= 0)[:, None]
-        self.own = np.full(source_faces, -1, dtype=np.int64)
-        self.own[source_face[source_face >= 0]] = np.flatnonzero(source_face >= 0)
+        self.own = sm.map_faces(source_faces)
         self.count = int(self.crease.sum()) // 2
         # source faces with a crease among their edges or those of the faces across them
         near = self.crease.any(axis=1)
         near = near | (near[np.maximum(self.across, 0)] & (self.across >= 0)).any(axis=1)
-        self.near_face = np.zeros(source_faces, dtype=bool)
-        self.near_face[source_face[source_face >= 0]] = near[source_face >= 0]
+        self.near_face = (self.own >= 0) & near[np.maximum(self.own, 0)]
 
     def project(self, q: np.ndarray, source_face: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
         """For directions ``q (v, 3)`` placed on ``source_face (v,)``: the ``count`` nearest points

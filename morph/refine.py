@@ -226,8 +226,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         s, eq = spherical.equalise_density(s, f, weight, hold=True)
     t_map = time.perf_counter()
     # the stage-1 hits on faces the map keeps fix its rotation
-    own = np.full(len(mesh.faces), -1, dtype=np.int64)
-    own[source_face[source_face >= 0]] = np.flatnonzero(source_face >= 0)
+    own = sm.map_faces(len(mesh.faces))
     hit = (lattice.face >= 0) & (own[np.maximum(lattice.face, 0)] >= 0)
     hit_sphere = spherical.normalise(np.einsum("kj,kjd->kd", lattice.bary[hit], s[f[own[lattice.face[hit]]]]))
     directions = unit_points(lattice.rows, lattice.cols) @ lattice.ellipsoid.world_from_local.T
@@ -296,7 +295,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     if share > MAX_UNCOVERED and envelope_wins(share):    # the envelope's lattice is kept
         (positions, face, bary), mend = (x.copy() for x in placed), None
     else:
-        arcs = CreaseArcs(s, f, v, source_face, len(mesh.faces), CREASE_DEG)
+        arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
         (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density, arcs)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():

@@ -41,6 +41,12 @@ class SphereMesh:
     left_out_area_share: float = 0.0
     left_out_faces: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
+    def map_faces(self, source_faces: int) -> np.ndarray:
+        """Per source face ``(source_faces,)``: the face of this mesh that it is (-1 where it was left out)."""
+        own = np.full(source_faces, -1, dtype=np.int64)
+        own[self.source_face[self.source_face >= 0]] = np.flatnonzero(self.source_face >= 0)
+        return own
+
 
 def _components(n: int, pairs: np.ndarray) -> np.ndarray:
     from scipy.sparse import coo_matrix
