@@ -303,21 +303,20 @@ def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndar
     return cos
 
 
-def _crease_deviation(nrm, cface, cbary, source_normals, across) -> np.ndarray:
-    """A triangle's deviation from the facets its corners lie on: the sum over its corners of one
-    less the cosine of :func:`_corner_cosines_either` (0 for a triangle within one facet)."""
-    return (1.0 - _corner_cosines_either(nrm, cface, cbary, source_normals, across)).sum(axis=-1)
+def _crease_deviation(cos: np.ndarray) -> np.ndarray:
+    """A triangle's deviation from the facets its corners lie on, from its corners' cosines ``(..., 3)``
+    of :func:`_corner_cosines_either`: their shortfalls from 1, summed (0 for a triangle within one facet)."""
+    return (1.0 - cos).sum(axis=-1)
 
 
 def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings,
-                  creases=None):
-    """Like :func:`_align_score`, for the crease round (module doc): the candidates are the nearest
-    points of the crease arcs around each corner (:meth:`morph.creases.CreaseArcs.project`), within
-    ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`."""
+                  snaps=None):
+    """Like :func:`_align_score`, for the crease round (module doc): the candidates are ``snaps[verts]``,
+    the nearest points of the crease arcs around each corner (:meth:`morph.creases.CreaseArcs.project`),
+    within ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`."""
     source_normals, _, _, across = normals[:4]
-    snaps, _ = creases.project(q[verts], sface[verts], CREASE_SNAPS)
     cands, placed, move, slot, _, t3, ts, cf, cb = _candidates(
-        verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps)
+        verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps[verts])
     nv, nc = move.shape
     fold, least = _fold_and_angle(t3, ts)
     best = _corner_cosines_either(_normals(t3), cf, cb, source_normals, across)
@@ -326,7 +325,7 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     far = move > CREASE_REACH
     score = np.where((per(fold) > 0) | far, np.inf, 1e4 * per(risk) + 1e2 * per(thin)
-                     + np.round(CREASE_WEIGHT * per((1.0 - best).sum(axis=-1)) + move, 6))
+                     + np.round(CREASE_WEIGHT * per(_crease_deviation(best)) + move, 6))
     return cands, placed, score
 
 
@@ -377,14 +376,19 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     moved = np.zeros(n, dtype=bool)
     thin = triangle_angles(pos, faces).min(axis=1) < MIN_ANGLE_DEG
 
+    def alignment(which):
+        """The alignment round's figure of the faces ``which``: :func:`_alignment`, or in the crease
+        round minus :func:`_crease_deviation` (so that both read "below the limit is bad")."""
+        t = faces[which]
+        if crease:
+            return -_crease_deviation(_corner_cosines_either(_normals(pos[t]), sface[t], sbary[t], source_normals, across))
+        return _alignment(pos[t], sface[t], source_normals)
+
     def refresh(near, flips):
         """The masks of the faces ``near`` after their corners moved (``flips``: the cheap flip test too)."""
         thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
-        if crease:
-            aligned[near] = -_crease_deviation(_normals(pos[faces[near]]), sface[faces[near]], sbary[faces[near]],
-                                               source_normals, across)
-        elif align:
-            aligned[near] = _alignment(pos[faces[near]], sface[faces[near]], source_normals)
+        if align:
+            aligned[near] = alignment(near)
         if flips:
             flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
 
@@ -452,21 +456,21 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                                      "thin_before": thin_before, "thin_after": int(thin.sum()),
                                      "moved": int(moved.sum()), "passes": p, "thin_passes": p2}
     # the alignment round: triangles turned away from their corners' faces by more than ALIGN_COS
-    if crease:   # (aligned: minus the deviation, so that the tests below read the same)
-        aligned = -_crease_deviation(_normals(pos[faces]), sface[faces], sbary[faces], source_normals, across)
+    aligned = alignment(np.arange(len(faces)))
+    if crease:
         limit = -CREASE_DEVIATION
         # only triangles with a corner on a face with a crease around it (the others have no candidates)
         near = lambda: creases.near_face[sface[faces]].any(axis=1)   # noqa: E731
         bad = lambda: (aligned < limit) & near()   # noqa: E731
         count = lambda: int(round(1e3 * np.maximum(0.0, -aligned[near()]).sum()))   # noqa: E731
-        scorer = partial(_crease_score, creases=creases)
+        snaps = np.zeros((n, CREASE_SNAPS, 3))     # a pass's candidates, projected once for the scorer
+        scorer = partial(_crease_score, snaps=snaps)
 
         def within(verts):     # a crease arc within reach (the move's own measure, :func:`_candidates`)
-            _, ang = creases.project(q[verts], sface[verts], 1)
+            snaps[verts], ang = creases.project(q[verts], sface[verts], CREASE_SNAPS)
             # (the chord of that angle against the spacing: the candidate's move in grid spacings)
             return verts[2 * np.sin(0.5 * np.minimum(ang[:, 0], np.pi)) <= CREASE_REACH * _grid_spacing(verts, q, adj)]
     else:
-        aligned = _alignment(pos[faces], sface[faces], source_normals)
         limit = ALIGN_COS
         bad = lambda: aligned < limit   # noqa: E731
         count = lambda: int(round(1e3 * np.maximum(0.0, ALIGN_COS - aligned).sum()))   # noqa: E731
