@@ -1,9 +1,9 @@
 """Refinement benchmark (issue: faithful approximations of hard shapes). Prints, at 64x128, for the two
 tiers of meshes, star-like ones of the same kind outside the issue's list, and the shapes a genus-0
 lattice cannot cover: Chamfer, Hausdorff, F-score at 0.5%, mean normal deviation, uncovered area,
-flipped and degenerate faces, share of triangles with a minimum angle >= 2 degrees, the refinement's time and method (``sph``: spherical map, ``env``: envelope, with
-the reason); the paper's stage alone and refined, and whether each tier's thresholds hold (time: at
-most 1 s for meshes up to 20k triangles).
+flipped and degenerate faces, share of triangles with a minimum angle >= 2 degrees, the refinement's
+time and method (``sph``: spherical map, ``env``: envelope, with the reason); the paper's stage alone
+and refined, and whether each tier's thresholds hold (time: at most 1 s for meshes up to 20k triangles).
 
     MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py [--repeat N]
 

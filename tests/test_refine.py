@@ -196,8 +196,8 @@ def test_lattice_points_go_onto_the_creases_of_a_faceted_model(shape, monkeypatc
         monkeypatch.setattr(refine, "CREASE_DEG", crease_deg)
         res = fit(src, FitSettings(refine=True))
         reports[crease_deg] = (fit_report(src, res.lattice, res.stats), res)
-    (without, _), (rep, res) = reports[180.0], reports[refine.CREASE_DEG]
-    assert "creases" not in reports[180.0][1].stats.refine["flip_repair"]
+    (without, plain), (rep, res) = reports[180.0], reports[refine.CREASE_DEG]
+    assert "creases" not in plain.stats.refine["flip_repair"]
     rounds = res.stats.refine["flip_repair"]["creases"]
     assert rounds["moved"] > 100 and 2 * rounds["straddling_after"] <= rounds["straddling_before"], rounds
     nd, nd0 = rep["distance"]["normal_deviation_deg"]["mean"], without["distance"]["normal_deviation_deg"]["mean"]
