@@ -10,7 +10,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
   bijectively onto the unit sphere (:mod:`morph.spherical`: conformalized mean-curvature flow, Mobius
   centring, then a density-equalising flow so that every region of the surface, cavities and limbs
   included, gets its share of the sphere; where the conformal map squeezes limbs past what the flow can
-  open, the progressive embedding of :mod:`morph.sphere_embed` starts it instead). The map is turned to
+  open, the progressive embedding of :mod:`morph.sphere_embed` starts it instead, and a stretch
+  relaxation (:mod:`morph.sphere_stretch`) brings it toward the same curvature weight). The map is turned to
   the lattice frame by the rotation that best matches the stage-1 ray hits (Kabsch), so the paper's
   layout is kept: ring ``r`` near the heights the paper's slices give it, column 0 toward the frame's
   ``x``. Each lattice point's direction on the unit sphere is then looked up in the map: its source
@@ -59,6 +60,7 @@ from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
 from .source_split import split_levels, split_source, to_child, to_parent
 from .sphere_embed import progressive_embedding
+from .sphere_stretch import relax_stretch
 from .report import triangle_angles
 from . import spherical
 from .sphere_mesh import SphereMesh, sphere_mesh
@@ -75,6 +77,9 @@ MAX_DENSITY_GAIN = 16.0
 #: a conformal map whose 5-95% spread of log density (against the wanted density) exceeds this is not
 #: equalised (tiny triangles of squeezed limbs); the progressive embedding is used instead
 MAX_CONFORMAL_SPREAD = 18.0
+
+#: sweeps of the stretch relaxation of the progressive embedding's map toward the curvature weight
+STRETCH_SWEEPS = 3
 
 #: a conformal map whose flat triangles cover less than this share of the sphere's area has collapsed
 #: (an inscribed cube still covers 64%); the progressive embedding is used instead
@@ -206,24 +211,27 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         fixed = spherical.untangle(s, f, spherical.adjacency(f, len(s)), np.zeros(len(f), dtype=bool))
         if fixed is not None:
             s, folds = fixed, 0
-    lo, hi = np.percentile(spherical.log_density(spherical.face_areas(s, f), f, weight / weight.sum(), len(s)), [5, 95])
+    spread = spherical.density_spread(s, f, weight)
     why = None
     cover = float(spherical.face_areas(s, f).sum() / (4 * np.pi)) if np.isfinite(s).all() else 0.0
     if cover < MIN_SPHERE_COVER:   # the flow pinched (a thin bar between two balls): the map collapsed
         why = f"the conformal map collapses (its triangles cover {100 * cover:.2g}% of the sphere)"
-    elif folds or hi - lo > MAX_CONFORMAL_SPREAD:
+    elif folds or spread > MAX_CONFORMAL_SPREAD:
         why = (f"the conformal map folds {folds} faces" if folds else
-               f"the conformal map squeezes limbs by e^{hi - lo:.0f}")
+               f"the conformal map squeezes limbs by e^{spread:.0f}")
     if why is None:
-        start = "conformalized mean-curvature flow, Mobius centring"
+        start = "conformalized mean-curvature flow, Mobius centring, density equalisation"
         s, eq = spherical.equalise_density(s, f, weight)
     else:
-        # limbs the conformal map squeezes past what equalisation opens: the progressive embedding
+        # limbs the conformal map squeezes past what equalisation opens: the progressive embedding, then
+        # the stretch relaxation toward the curvature weight (the density flow there undid the embedding's
+        # balance: Triceratops' normals 18.0 -> 8.2 degrees without it)
         s = progressive_embedding(v, f)
         if s is None:
             return None, f"{why}, and the progressive embedding failed"
-        start = f"progressive embedding, as {why}"
-        s, eq = spherical.equalise_density(s, f, weight, hold=True)
+        start = f"progressive embedding, as {why}, stretch relaxation"
+        s = relax_stretch(s, f, v, sweeps=STRETCH_SWEEPS, weight=weight)
+        eq = {"iterations": STRETCH_SWEEPS, "density_spread": spherical.density_spread(s, f, weight)}
     t_map = time.perf_counter()
     # the stage-1 hits on faces the map keeps fix its rotation
     own = sm.map_faces(len(mesh.faces))
@@ -305,7 +313,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     out = lattice.replace(positions=positions, normals=at.normals, colors=at.colors, uv=at.uv, status=status,
                           color_case=at.case, face=face, bary=bary, material=at.material)
     misfit = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", hit_sphere @ rot.T, directions[hit]), -1, 1)))
-    return out, {"method": f"spherical map ({start}, density equalisation), turned to the stage-1 hits",
+    return out, {"method": f"spherical map ({start}), turned to the stage-1 hits",
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
                  "layout_pull": pull, "uncovered_check": share, "flip_repair": mend, "relax": relax,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},

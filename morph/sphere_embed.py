@@ -1,5 +1,5 @@
 """A one-to-one map of a closed genus-0 mesh onto the unit sphere that does not squeeze limbs: the
-start of the refinement's density equalisation where the conformal map (:func:`morph.spherical.
+refinement's map where the conformal map (:func:`morph.spherical.
 conformal_flow`) squeezes legs, horns and fingers to patches too small for double precision (a
 conformal map shrinks a limb by a factor exponential in its length over its girth; on the quaternius
 Triceratops and Male_Casual its smallest faces are 1e-18 and 1e-22 of the sphere, and no flow can
@@ -7,7 +7,7 @@ open what rounding has already merged).
 
 The construction is the progressive-mesh embedding of Shapiro and Tal 1998 ("Polyhedron realization
 for shape transformation") and Praun and Hoppe 2003 ("Spherical parametrization and remeshing"), with
-the density equalisation of :mod:`morph.spherical` in place of their stretch optimisation:
+their stretch optimisation after each level (:mod:`morph.sphere_stretch`):
 
 1. **Simplify** by half-edge collapses (shortest edge first, in rounds of collapses that do not touch
    each other, each one legal by the link condition) down to a tetrahedron; the vertices that stay
@@ -17,22 +17,26 @@ the density equalisation of :mod:`morph.spherical` in place of their stretch opt
    removed vertex back a small step from the vertex it was merged into, along the bisector of the
    wedge its faces came from (a valid star stays valid under a small enough split), then as far toward
    the mean of its neighbours as every face around the two stays counter-clockwise: the map is
-   one-to-one at every step. After each level the map of that level is equalised toward the areas of
-   its faces on the (coarse) shape (``equalise_density(hold=True)``, a few steps): a level's faces are
-   never tiny, so the equalisation is well resolved, and the next level starts from a balanced map.
+   one-to-one at every step. After each level the map of that level is relaxed toward a low L2 stretch
+   of its faces on the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS``
+   sweeps): a level's faces are never tiny, so the relaxation is well resolved, and the next level
+   starts from a balanced map.
 
-On Triceratops the 5-95% spread of log density left for the final equalisation falls from 21 (the
-conformal map) to about 6.
+On the quaternius Male_Casual (767 vertices after welding), the 1% of the surface area worst served by
+the map has ``e^-3.1`` of its share of the sphere with the stretch relaxation, against ``e^-14`` with
+the density flow of :func:`morph.spherical.equalise_density` after each level (whose vertex
+velocities, averages over each vertex's faces, hardly move a squeezed limb's tip on a coarse level).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .spherical import equalise_density, face_areas, normalise, sphere_flips
+from .sphere_stretch import relax_stretch
+from .spherical import normalise, sphere_flips
 
-#: equalisation steps after each level
-LEVEL_STEPS = 5
+#: stretch relaxation sweeps after each level (1 or 6 fit Male_Casual and Triceratops no better than 3)
+LEVEL_SWEEPS = 3
 
 
 def _tetrahedron(f4: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -185,14 +189,13 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
             if pos is None:
                 return None
             s[rm] = pos
-        # equalise this level's map toward the areas of its faces on the coarse shape
+        # relax this level's map toward a low stretch of its faces on the coarse shape
         fl = cur[alive_face]
         sub = np.unique(fl)
         remap = np.full(n, -1, dtype=np.int64)
         remap[sub] = np.arange(len(sub))
         fs = remap[fl]
-        s[sub], _ = equalise_density(s[sub], fs, face_areas(v[sub], fs), iterations=LEVEL_STEPS, stages=1,
-                                     hold=True)
+        s[sub] = relax_stretch(s[sub], fs, v[sub], sweeps=LEVEL_SWEEPS)
     if sphere_flips(s, f).any():
         return None
     return s

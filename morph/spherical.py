@@ -266,15 +266,17 @@ def log_density(a: np.ndarray, f: np.ndarray, w: np.ndarray, n: int) -> np.ndarr
     return np.log(np.maximum(num, 1e-300) / np.maximum(den, 1e-300))
 
 
+def density_spread(s: np.ndarray, f: np.ndarray, weight: np.ndarray) -> float:
+    """The 5-95% spread of the log density (:func:`log_density`) of the map ``s`` against ``weight``."""
+    lo, hi = np.percentile(log_density(face_areas(s, f), f, weight / weight.sum(), len(s)), [5, 95])
+    return float(hi - lo)
+
+
 #: the equalisation stops once four iterations improved the density spread by less than this share
 STALL = 0.03
 
-#: with ``hold=True`` the step may fold the faces of this percentile of the vertices (which are held)
-HOLD_PERCENTILE = 20.0
-
-
 def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: int = 30,
-                     stages: int = 5, tol: float = 0.25, hold: bool = False) -> tuple[np.ndarray, dict]:
+                     stages: int = 5, tol: float = 0.25) -> tuple[np.ndarray, dict]:
     """Module doc, step 3. Each iteration solves the Poisson problem ``Laplace psi = phi - mean(phi)``
     for the log density ``phi`` (a vertex's share of ``weight`` over its share of the sphere) on the
     current map and moves the vertices along ``grad psi``: to first order that changes the log area of
@@ -283,9 +285,6 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     map's own to ``weight`` over the first ``stages`` iterations (continuation). The step is one for
     all vertices: half the largest before all but the worst 0.5% of faces would invert (a face's signed
     area is quadratic in the step); faces it still folds are untangled locally, else the step is halved.
-    ``hold=True`` (the progressive embedding, :mod:`morph.sphere_embed`): the step leaves out the worst
-    ``HOLD_PERCENTILE`` % instead, and the vertices of faces it would fold are held where they were (and
-    so on until nothing folds), so a few tiny faces cannot stop the rest.
     Stops when the 5-95% spread of ``phi`` is below ``tol``, stalls (``STALL``) or no step is possible. Returns the map and
     ``{"iterations", "density_spread"}``; the map never has more folded faces than it started with."""
     from scipy.sparse import diags
@@ -317,10 +316,7 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
         vel -= np.einsum("ij,ij->i", vel, s)[:, None] * s          # tangent to the sphere
         folded_before = sphere_flips(s, f)
         limit = np.minimum(_inversion_step(s, f, vel, n), 1e30)
-        step = min(1.0, 0.5 * float(np.percentile(limit, HOLD_PERCENTILE if hold else 0.5)))
-        if hold:
-            s = _held_step(s, f, step * vel, folded_before)
-            continue
+        step = min(1.0, 0.5 * float(np.percentile(limit, 0.5)))
         for _ in range(10):
             s_new = untangle(normalise(s + step * vel), f, adj, folded_before)
             if s_new is not None:
@@ -330,22 +326,6 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
             break
         s = s_new
     return s, {"iterations": it, "density_spread": spread}
-
-
-def _held_step(s: np.ndarray, f: np.ndarray, move: np.ndarray, allowed: np.ndarray) -> np.ndarray:
-    """``s + move`` on the sphere, with the vertices of every face it would fold (beyond ``allowed``)
-    held at ``s``, repeated until no face folds (holding every vertex gives ``s`` back)."""
-    trial = normalise(s + move)
-    free = np.ones(len(s), dtype=bool)
-    while True:
-        bad = sphere_flips(trial, f) & ~allowed
-        back = np.zeros(len(s), dtype=bool)
-        back[f[bad].ravel()] = True
-        back &= free
-        if not back.any():
-            return trial
-        trial[back] = s[back]
-        free &= ~back
 
 
 def _in_triangles(s, f, queries, cand):

@@ -241,6 +241,19 @@ def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding
 
 
 
+def test_a_figure_with_arms_and_legs_gets_the_map_not_the_envelope(assets):
+    """The quaternius Male_Casual (a low-poly figure: arms, legs, 767 vertices after welding): its
+    conformal map collapses and the progressive embedding squeezed its limbs when each level was
+    balanced by the density flow, so it went to the envelope (Hausdorff 11% of the diagonal). With the
+    stretch relaxation after each level the map covers it: the hard tier's distance thresholds hold."""
+    mesh = load_mesh(assets / "quaternius/Male_Casual/Male_Casual.obj")
+    res = fit(mesh, FitSettings(refine=True))
+    assert "progressive embedding" in res.stats.refine["method"], res.stats.refine.get("why_not_spherical")
+    d = fit_report(mesh, res.lattice, res.stats)["distance"]
+    assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d
+    assert d["uncovered_area_share"] <= 0.03, d
+
+
 def test_lattice_relaxation_evens_out_a_crowded_lattice():
     """On a sphere (the map is the identity), a lattice whose rings are crowded toward one pole goes
     back to the even lattice (the wanted one there): after 300 steps the 5-95% spread of the log area

@@ -1,0 +1,167 @@
+"""Stretch relaxation of a map onto the unit sphere (Sander et al. 2001, "Texture mapping progressive
+meshes"; Praun and Hoppe 2003, "Spherical parametrization and remeshing"): each vertex in turn is
+moved within its star on the sphere to lower the L2 stretch of the map from the sphere onto the
+surface, and never so far that a face of its star folds.
+
+The L2 stretch of a face (the root mean square of the singular values of the map's Jacobian from the
+face's flat triangle on the sphere onto its triangle on the surface) is ``sqrt(D / A_p)``, where ``D``
+is the map's Dirichlet energy on the face and ``A_p`` its area on the sphere. The energy minimised is
+the surface-area-weighted sum of the squared stretches, ``E = sum A_s D / A_p``, Praun and Hoppe's
+metric. A face squeezed on the sphere has a large stretch (it goes to infinity as ``A_p`` goes to 0),
+so the minimum gives every region of the surface its share of the sphere, and it does not let a face
+become a sliver either (an anisotropic face has a large stretch too). Unlike the density flow of
+:func:`morph.spherical.equalise_density`, whose vertex velocities are averages over a vertex's faces
+and so move a squeezed limb's tip hardly at all on a coarse mesh, this opens a squeezed limb one star
+at a time: the progressive embedding (:mod:`morph.sphere_embed`) runs it after each level. On a fine
+mesh each sweep only smooths (a squeeze spread over many stars takes many sweeps: a Mobius squeeze of
+a 320-face sphere keeps a third of its excess energy after 6 sweeps), so it is the coarse-to-fine
+order that opens limbs.
+
+Vertices move in independent sets (a colouring of the vertex graph, so that no face has two corners
+moving at once), each along the negative gradient of its star's energy in the sphere's tangent plane,
+by the best of a few step lengths (a fraction of its star's size) that lowers the energy and folds no
+face. In formulas, for a face with corners ``p_k`` on the sphere, ``n = (p_1 - p_0) x (p_2 - p_0)``,
+squared surface edge lengths ``l_k`` opposite corner ``k`` and surface area ``A_s``:
+``E_f = A_s N / (2 |n| det(p_0, p_1, p_2))`` with ``N = sum_k l_k (p_{k+1} - p_k) . (p_{k+2} - p_k)``
+(the cotangent formula of ``D``; ``|n|^2`` would be the flat triangle's, ``|n| det`` is the same for
+a small face and vanishes where the face's plane passes through the centre, i.e. where it folds on
+the sphere, though its flat triangle is still large), infinite where ``det <= 0``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .spherical import cross, normalise
+
+#: step lengths tried per move, as shares of the longest (module doc)
+STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)
+
+
+def colouring(f: np.ndarray, n: int, seed: int = 0) -> list[np.ndarray]:
+    """Independent sets of vertices covering every vertex used by ``f`` (no two in a set share an edge):
+    repeatedly the uncoloured vertices whose random priority beats every uncoloured neighbour's."""
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])
+    prio = np.random.default_rng(seed).random(n)
+    left = np.zeros(n, dtype=bool)
+    left[np.unique(f)] = True
+    sets = []
+    while left.any():
+        live = left[e[:, 0]] & left[e[:, 1]]
+        best = np.full(n, -1.0)
+        np.maximum.at(best, e[live, 0], prio[e[live, 1]])
+        pick = left & (prio > best)
+        sets.append(np.flatnonzero(pick))
+        left &= ~pick
+    return sets
+
+
+class StretchEnergy:
+    """The stretch energy of maps of the faces ``f`` of the surface ``v`` (module doc)."""
+
+    def __init__(self, v: np.ndarray, f: np.ndarray, weight: np.ndarray | None = None):
+        self.f = f
+        t = v[f]
+        self.l2 = np.stack([((t[:, (k + 2) % 3] - t[:, (k + 1) % 3]) ** 2).sum(axis=1) for k in range(3)], axis=1)
+        area = 0.5 * np.linalg.norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        w = area if weight is None else weight
+        self.w = w / w.sum()
+
+    def faces(self, s: np.ndarray) -> np.ndarray:
+        """Energy per face of the map ``s`` (inf where folded on the sphere)."""
+        p0, p1, p2 = s[self.f[:, 0]], s[self.f[:, 1]], s[self.f[:, 2]]
+        return _star_energy(p0, p1, p2, cross(p1, p2), self.l2, self.w)[0]
+
+
+class _Stars:
+    """The faces around a set of vertices, each turned so that the set's vertex is its corner 0: ``faces``
+    and ``owner`` (index into the set) per star face, ``b`` and ``c`` the indices of its other corners,
+    ``l2`` its squared surface edges opposite corners 0, 1, 2 and ``w`` its weight."""
+
+    def __init__(self, ids, f, energy, order, start):
+        counts = start[ids + 1] - start[ids]
+        corner = order[np.repeat(start[ids], counts) + np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)]
+        self.ids, self.owner = ids, np.repeat(np.arange(len(ids)), counts)
+        self.faces, k = corner // 3, corner % 3
+        r = np.arange(len(corner))
+        fk = f[self.faces]
+        self.b, self.c = fk[r, (k + 1) % 3], fk[r, (k + 2) % 3]
+        l2 = energy.l2[self.faces]
+        self.l2 = np.stack([l2[r, k], l2[r, (k + 1) % 3], l2[r, (k + 2) % 3]], axis=1)
+        self.w = energy.w[self.faces]
+        self.counts = counts
+
+    def sums(self, x):
+        """Per vertex of the set, the sum of ``x`` (per star face) over its star."""
+        return np.bincount(self.owner, weights=x, minlength=len(self.ids))
+
+
+def _star_energy(x, b, c, bc, l2, w):
+    """Energy of star faces with corner 0 at ``x`` and corners 1, 2 at ``b``, ``c`` (``bc = b x c``); inf
+    where the face is folded. Also returns ``(n, det, num)`` for the gradient."""
+    n = cross(b - x, c - x)
+    det = (x * bc).sum(axis=1)
+    num = (l2[:, 0] * ((b - x) * (c - x)).sum(axis=1) + l2[:, 1] * ((c - b) * (x - b)).sum(axis=1)
+           + l2[:, 2] * ((x - c) * (b - c)).sum(axis=1))
+    q = np.sqrt((n * n).sum(axis=1)) * det
+    ok = q > 1e-300
+    return np.where(ok, w * num / np.where(ok, 2 * q, 1.0), np.inf), (n, det, num)
+
+
+def _star_gradient(x, b, c, bc, l2, w):
+    """:func:`_star_energy` and its gradient by ``x`` per star face (where unfolded), and ``det(x, b, c)``."""
+    e, (n, det, num) = _star_energy(x, b, c, bc, l2, w)
+    length = np.maximum(np.sqrt((n * n).sum(axis=1)), 1e-300)
+    q = np.maximum(length * det, 1e-300)
+    dnum = -l2[:, :1] * (b + c - 2 * x) + (l2[:, 1] - l2[:, 2])[:, None] * (c - b)
+    dq = length[:, None] * bc + (det / length)[:, None] * cross(n, c - b)
+    return e, (w / (2 * q))[:, None] * (dnum - (num / q)[:, None] * dq), det
+
+
+def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5, weight: np.ndarray | None = None,
+                  sets: list[np.ndarray] | None = None) -> np.ndarray:
+    """``sweeps`` sweeps of the stretch relaxation (module doc) of the map ``s`` (unit vectors, no face
+    folded) of the mesh ``(v, f)``; ``weight``: per face, in place of the surface area (a wanted share of
+    the sphere). Each moving vertex tries two directions, down the gradient (at most half its star's
+    mean edge) and toward its neighbours' mean (at most all the way), each at ``STEPS`` shares of the
+    longest step that folds no face of its star (its orientation, ``det(x, b, c)``, is linear in the
+    moving corner ``x``, and scaling ``x`` back onto the sphere does not change its sign), and takes the
+    lowest energy (or stays). Returns the new map; no face folds and the energy never rises."""
+    s = s.copy()
+    energy = StretchEnergy(v, f, weight)
+    sets = sets if sets is not None else colouring(f, len(s))
+    corner_vertex = f.ravel()
+    order = np.argsort(corner_vertex, kind="stable")
+    start = np.searchsorted(corner_vertex[order], np.arange(len(s) + 1))
+    stars = [_Stars(ids, f, energy, order, start) for ids in sets if len(ids)]
+    for _ in range(sweeps):
+        for st in stars:
+            x0 = s[st.ids]
+            x = x0[st.owner]
+            b, c = s[st.b], s[st.c]
+            bc = cross(b, c)
+            e, gf, det = _star_gradient(x, b, c, bc, st.l2, st.w)
+            g = np.stack([st.sums(gf[:, d]) for d in range(3)], axis=1)
+            g -= (g * x0).sum(axis=1)[:, None] * x0
+            mean = normalise(np.stack([st.sums((b + c)[:, d]) for d in range(3)], axis=1)) - x0
+            mean -= (mean * x0).sum(axis=1)[:, None] * x0
+            reach = st.sums(np.linalg.norm(b - x, axis=1) + np.linalg.norm(c - b, axis=1)
+                            + np.linalg.norm(x - c, axis=1)) / (3 * np.maximum(st.counts, 1))
+            best_e, best_x = st.sums(e), x0.copy()
+            for direction, cap in ((-g, 0.5 * reach), (mean, None)):
+                size = np.linalg.norm(direction, axis=1)
+                unit = direction / np.maximum(size, 1e-300)[:, None]
+                rate = (unit[st.owner] * bc).sum(axis=1)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    fold = np.where(rate < 0, -det / rate, np.inf)
+                limit = np.full(len(st.ids), np.inf)
+                np.minimum.at(limit, st.owner, fold)
+                longest = np.minimum(size if cap is None else cap, 0.9 * limit)
+                for share in STEPS:
+                    y = normalise(x0 + (share * longest)[:, None] * unit)
+                    ey = st.sums(_star_energy(y[st.owner], b, c, bc, st.l2, st.w)[0])
+                    better = (ey < best_e) & (size > 1e-300)
+                    best_e[better], best_x[better] = ey[better], y[better]
+            s[st.ids] = best_x
+    return s
