@@ -1,31 +1,37 @@
-"""Stretch relaxation of a map onto the unit sphere (Sander et al. 2001, "Texture mapping progressive
-meshes"; Praun and Hoppe 2003, "Spherical parametrization and remeshing"): each vertex in turn is
-moved within its star on the sphere to lower the L2 stretch of the map from the sphere onto the
-surface, and never so far that a face of its star folds.
+"""Stretch relaxation of a map onto the unit sphere (after Sander et al. 2001, "Texture mapping
+progressive meshes", and Praun and Hoppe 2003, "Spherical parametrization and remeshing"): each vertex
+in turn is moved within its star on the sphere to lower the stretch of the map between the sphere and
+the surface, and never so far that a face of its star folds.
 
-The L2 stretch of a face (the root mean square of the singular values of the map's Jacobian from the
-face's flat triangle on the sphere onto its triangle on the surface) is ``sqrt(D / A_p)``, where ``D``
-is the map's Dirichlet energy on the face and ``A_p`` its area on the sphere. The energy minimised is
-the surface-area-weighted sum of the squared stretches, ``E = sum A_s D / A_p``, Praun and Hoppe's
-metric. A face squeezed on the sphere has a large stretch (it goes to infinity as ``A_p`` goes to 0),
-so the minimum gives every region of the surface its share of the sphere, and it does not let a face
-become a sliver either (an anisotropic face has a large stretch too). Unlike the density flow of
-:func:`morph.spherical.equalise_density`, whose vertex velocities are averages over a vertex's faces
-and so move a squeezed limb's tip hardly at all on a coarse mesh, this opens a squeezed limb one star
-at a time: the progressive embedding (:mod:`morph.sphere_embed`) runs it after each level. On a fine
-mesh each sweep only smooths (a squeeze spread over many stars takes many sweeps: a Mobius squeeze of
-a 320-face sphere keeps a third of its excess energy after 6 sweeps), so it is the coarse-to-fine
-order that opens limbs.
+The L2 stretch of a face (the root mean square of the singular values of the map's Jacobian ``J`` from
+the face's flat triangle on the sphere onto its triangle on the surface, the surface scaled to the
+sphere's area) is ``sqrt(D / A_p)``, where ``D`` is the map's Dirichlet energy on the face and ``A_p``
+its area on the sphere; that of the inverse map is ``sqrt(D A_p) / A_s``. The energy minimised is the
+area-weighted sum of both squared, the inverse's ``INVERSE_WEIGHT`` times:
+``E = sum A_s D / A_p + INVERSE_WEIGHT D A_p / A_s`` (a weighted symmetric Dirichlet energy, as in Smith
+and Schaefer 2015, "Bijective parameterization with free boundaries"; Praun and Hoppe minimise the
+first term alone). A face squeezed on the sphere has a large stretch (infinite as ``A_p`` goes to 0),
+so the minimum gives every region of the surface its share of the sphere; the inverse's term is large
+where a face is squeezed in one direction and drawn out in the other, so it keeps the map near
+conformal. Praun and Hoppe's term alone left the lattice long thin triangles where legs join the
+body (Triceratops 26 flipped, its 1st percentile of minimum angles 0.8 degrees; Male_Casual 137
+flipped, normals 16 degrees); with ``INVERSE_WEIGHT`` 3: 0, 2.1 degrees; 31 flipped, 12 degrees.
+Unlike the density flow of :func:`morph.spherical.equalise_density`, whose vertex velocities are
+averages over a vertex's faces and so move a squeezed limb's tip hardly at all on a coarse mesh, this
+opens a squeezed limb one star at a time: the progressive embedding (:mod:`morph.sphere_embed`) runs
+it after each level. On a fine mesh each sweep only smooths (a squeeze spread over many stars takes
+many sweeps), so it is the coarse-to-fine order that opens limbs.
 
 Vertices move in independent sets (a colouring of the vertex graph, so that no face has two corners
 moving at once), each along the negative gradient of its star's energy in the sphere's tangent plane,
 by the best of a few step lengths (a fraction of its star's size) that lowers the energy and folds no
 face. In formulas, for a face with corners ``p_k`` on the sphere, ``n = (p_1 - p_0) x (p_2 - p_0)``,
-squared surface edge lengths ``l_k`` opposite corner ``k`` and surface area ``A_s``:
-``E_f = A_s N / (2 |n| det(p_0, p_1, p_2))`` with ``N = sum_k l_k (p_{k+1} - p_k) . (p_{k+2} - p_k)``
-(the cotangent formula of ``D``; ``|n|^2`` would be the flat triangle's, ``|n| det`` is the same for
-a small face and vanishes where the face's plane passes through the centre, i.e. where it folds on
-the sphere, though its flat triangle is still large), infinite where ``det <= 0``.
+squared surface edge lengths ``l_k`` opposite corner ``k`` and weight ``W`` (its surface area, or the
+curvature weight, scaled to a sum of ``4 pi``): ``E_f = W N / (2 |n| det(p_0, p_1, p_2)) +
+INVERSE_WEIGHT N / (8 W)`` with ``N = sum_k l_k (p_{k+1} - p_k) . (p_{k+2} - p_k) = 8 A_p D`` (the
+cotangent formula of ``D``; ``|n|^2`` would be the flat triangle's ``4 A_p^2``, ``|n| det`` is the same
+for a small face and vanishes where the face's plane passes through the centre, i.e. where it folds
+on the sphere, though its flat triangle is still large), infinite where ``det <= 0``.
 """
 
 from __future__ import annotations
@@ -33,6 +39,10 @@ from __future__ import annotations
 import numpy as np
 
 from .spherical import cross, normalise
+
+#: the weight of the inverse map's stretch in the energy (module doc; 1 and 2 left Male_Casual's
+#: normals at 13.4 and 12.5 degrees, 5 Triceratops' Hausdorff at 2.4% against 1.9%)
+INVERSE_WEIGHT = 3.0
 
 #: step lengths tried per move, as shares of the longest (module doc)
 STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)
@@ -65,8 +75,9 @@ class StretchEnergy:
         t = v[f]
         self.l2 = np.stack([((t[:, (k + 2) % 3] - t[:, (k + 1) % 3]) ** 2).sum(axis=1) for k in range(3)], axis=1)
         area = 0.5 * np.linalg.norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        self.l2 /= area.sum() / (4 * np.pi)      # (so that a map preserving areas and angles has stretch 1)
         w = area if weight is None else weight
-        self.w = w / w.sum()
+        self.w = 4 * np.pi * w / w.sum()
 
     def faces(self, s: np.ndarray) -> np.ndarray:
         """Energy per face of the map ``s`` (inf where folded on the sphere)."""
@@ -106,7 +117,7 @@ def _star_energy(x, b, c, bc, l2, w):
            + l2[:, 2] * ((x - c) * (b - c)).sum(axis=1))
     q = np.sqrt((n * n).sum(axis=1)) * det
     ok = q > 1e-300
-    return np.where(ok, w * num / np.where(ok, 2 * q, 1.0), np.inf), (n, det, num)
+    return np.where(ok, w * num / np.where(ok, 2 * q, 1.0) + INVERSE_WEIGHT * num / (8 * w), np.inf), (n, det, num)
 
 
 def _star_gradient(x, b, c, bc, l2, w):
@@ -116,7 +127,7 @@ def _star_gradient(x, b, c, bc, l2, w):
     q = np.maximum(length * det, 1e-300)
     dnum = -l2[:, :1] * (b + c - 2 * x) + (l2[:, 1] - l2[:, 2])[:, None] * (c - b)
     dq = length[:, None] * bc + (det / length)[:, None] * cross(n, c - b)
-    return e, (w / (2 * q))[:, None] * (dnum - (num / q)[:, None] * dq), det
+    return e, (w / (2 * q))[:, None] * (dnum - (num / q)[:, None] * dq) + (INVERSE_WEIGHT / (8 * w))[:, None] * dnum, det
 
 
 def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5, weight: np.ndarray | None = None,

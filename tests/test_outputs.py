@@ -87,12 +87,14 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
         assert load_lattice(out).n_points == 64 * 128 + 2
         if stem == "Triceratops":
             # legs, horns and tail reached through the progressive embedding and its stretch relaxation:
-            # the refinement issue's hard-tier distance and normal thresholds (Chamfer <= 0.3%, Hausdorff
-            # <= 5%, F-score >= 0.90, normals <= 12 degrees)
+            # every threshold of the refinement issue's hard tier but time (Chamfer <= 0.3%, Hausdorff
+            # <= 5%, F-score >= 0.90, normals <= 12 degrees, no flipped triangle, 99% with a minimum
+            # angle of 2 degrees or more)
             assert "progressive embedding" in report["refinement"]["method"], report["refinement"]
             d = report["distance"]
             assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d
             assert d["normal_deviation_deg"]["mean"] <= 12.0, d
+            assert report["quality"]["flipped"] == 0 and report["quality"]["share_min_angle_ge_2deg"] >= 0.99, report["quality"]
         if stem == "penguin":
             # flippers and feet the map's equalisation leaves short: the lattice relaxation is kept and
             # the penguin meets the star-like tier's distances (Chamfer <= 0.1%, Hausdorff <= 2%,

@@ -244,14 +244,18 @@ def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding
 def test_a_figure_with_arms_and_legs_gets_the_map_not_the_envelope(assets):
     """The quaternius Male_Casual (a low-poly figure: arms, legs, 767 vertices after welding): its
     conformal map collapses and the progressive embedding squeezed its limbs when each level was
-    balanced by the density flow, so it went to the envelope (Hausdorff 11% of the diagonal). With the
-    stretch relaxation after each level the map covers it: the hard tier's distance thresholds hold."""
+    balanced by the density flow, so it went to the envelope (Hausdorff 11% of the diagonal, normals 35
+    degrees, 5251 flipped triangles). With the stretch relaxation after each level the map covers it:
+    the hard tier's distance thresholds hold, and its normals are near the tier's 12 degrees (11.9
+    measured; 13 here, as a few lattice points moving elsewhere shift it by tenths)."""
     mesh = load_mesh(assets / "quaternius/Male_Casual/Male_Casual.obj")
     res = fit(mesh, FitSettings(refine=True))
     assert "progressive embedding" in res.stats.refine["method"], res.stats.refine.get("why_not_spherical")
-    d = fit_report(mesh, res.lattice, res.stats)["distance"]
+    report = fit_report(mesh, res.lattice, res.stats)
+    d = report["distance"]
     assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d
-    assert d["uncovered_area_share"] <= 0.03, d
+    assert d["uncovered_area_share"] <= 0.03 and d["normal_deviation_deg"]["mean"] <= 13.0, d
+    assert report["quality"]["flipped"] < 100, report["quality"]
 
 
 def test_lattice_relaxation_evens_out_a_crowded_lattice():
