@@ -23,7 +23,7 @@ their stretch optimisation after each level (:mod:`morph.sphere_stretch`):
    starts from a balanced map.
 
 On the quaternius Male_Casual (767 vertices after welding), the 1% of the surface area worst served by
-the map has ``e^-3.1`` of its share of the sphere with the stretch relaxation, against ``e^-14`` with
+the map has ``e^-3.7`` of its share of the sphere with the stretch relaxation, against ``e^-14`` with
 the density flow of :func:`morph.spherical.equalise_density` after each level (whose vertex
 velocities, averages over each vertex's faces, hardly move a squeezed limb's tip on a coarse level).
 """
@@ -71,7 +71,11 @@ def _simplify(f: np.ndarray, v: np.ndarray):
         fa = cur[alive_face]
         e = np.concatenate([fa[:, [0, 1]], fa[:, [1, 2]], fa[:, [2, 0]]])
         e = np.unique(np.sort(e, axis=1), axis=0)
-        order = np.argsort(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1), kind="stable")
+        # shortest first; lengths equal to 1e-9 (the many equal edges of a symmetric low-poly model) in
+        # the order of their vertices, so that a rotated copy, whose lengths differ in the last bits,
+        # collapses the same edges and gets the same map
+        length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+        order = np.lexsort((e[:, 1], e[:, 0], np.round(length / max(length.max(), 1e-300) * 1e9)))
         touched = np.zeros(n, dtype=bool)
         done = []
         for a, b in e[order]:

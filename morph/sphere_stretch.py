@@ -14,8 +14,8 @@ first term alone). A face squeezed on the sphere has a large stretch (infinite a
 so the minimum gives every region of the surface its share of the sphere; the inverse's term is large
 where a face is squeezed in one direction and drawn out in the other, so it keeps the map near
 conformal. Praun and Hoppe's term alone left the lattice long thin triangles where legs join the
-body (Triceratops 26 flipped, its 1st percentile of minimum angles 0.8 degrees; Male_Casual 137
-flipped, normals 16 degrees); with ``INVERSE_WEIGHT`` 3: 0, 2.1 degrees; 31 flipped, 12 degrees.
+body (Triceratops 26 flipped, its 1st percentile of minimum angles 0.8 degrees; Male_Casual 191
+flipped, normals 22 degrees); with ``INVERSE_WEIGHT`` 3: 0, 2.1 degrees; 41 flipped, 16 degrees.
 Unlike the density flow of :func:`morph.spherical.equalise_density`, whose vertex velocities are
 averages over a vertex's faces and so move a squeezed limb's tip hardly at all on a coarse mesh, this
 opens a squeezed limb one star at a time: the progressive embedding (:mod:`morph.sphere_embed`) runs
@@ -40,8 +40,9 @@ import numpy as np
 
 from .spherical import cross, normalise
 
-#: the weight of the inverse map's stretch in the energy (module doc; 1 and 2 left Male_Casual's
-#: normals at 13.4 and 12.5 degrees, 5 Triceratops' Hausdorff at 2.4% against 1.9%)
+#: the weight of the inverse map's stretch in the energy (module doc; with 1, 2, 3 and 4 Male_Casual's
+#: flipped triangles are 88, 57, 41 and 36, its normals 16-16.5 degrees; with 5 Triceratops' Hausdorff
+#: is 2.4% against 1.9%)
 INVERSE_WEIGHT = 3.0
 
 #: step lengths tried per move, as shares of the longest (module doc)
