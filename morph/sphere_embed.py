@@ -17,8 +17,8 @@ their stretch optimisation after each level (:mod:`morph.sphere_stretch`):
    removed vertex back a small step from the vertex it was merged into, along the bisector of the
    wedge its faces came from (a valid star stays valid under a small enough split), then as far toward
    the mean of its neighbours as every face around the two stays counter-clockwise: the map is
-   one-to-one at every step. After each level the map of that level is relaxed toward a low L2 stretch
-   of its faces on the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS``
+   one-to-one at every step. After each level the map of that level is relaxed toward a low stretch
+   (both ways) of its faces on the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS``
    sweeps): a level's faces are never tiny, so the relaxation is well resolved, and the next level
    starts from a balanced map.
 
@@ -35,7 +35,8 @@ import numpy as np
 from .sphere_stretch import relax_stretch
 from .spherical import normalise, sphere_flips
 
-#: stretch relaxation sweeps after each level (1 or 6 fit Male_Casual and Triceratops no better than 3)
+#: stretch relaxation sweeps after each level (1 or 6 fitted Male_Casual and Triceratops no better than 3,
+#: measured with the map's stretch alone in the energy)
 LEVEL_SWEEPS = 3
 
 

@@ -131,8 +131,8 @@ def _star_gradient(x, b, c, bc, l2, w):
     return e, (w / (2 * q))[:, None] * (dnum - (num / q)[:, None] * dq) + (INVERSE_WEIGHT / (8 * w))[:, None] * dnum, det
 
 
-def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5, weight: np.ndarray | None = None,
-                  sets: list[np.ndarray] | None = None) -> np.ndarray:
+def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
+                  weight: np.ndarray | None = None) -> np.ndarray:
     """``sweeps`` sweeps of the stretch relaxation (module doc) of the map ``s`` (unit vectors, no face
     folded) of the mesh ``(v, f)``; ``weight``: per face, in place of the surface area (a wanted share of
     the sphere). Each moving vertex tries two directions, down the gradient (at most half its star's
@@ -142,7 +142,7 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5, 
     lowest energy (or stays). Returns the new map; no face folds and the energy never rises."""
     s = s.copy()
     energy = StretchEnergy(v, f, weight)
-    sets = sets if sets is not None else colouring(f, len(s))
+    sets = colouring(f, len(s))
     corner_vertex = f.ravel()
     order = np.argsort(corner_vertex, kind="stable")
     start = np.searchsorted(corner_vertex[order], np.arange(len(s) + 1))
