@@ -38,6 +38,11 @@ from .spherical import normalise, sphere_flips
 #: stretch relaxation sweeps after each level (1 or 6 fitted Male_Casual and Triceratops no better than 3,
 #: measured with the map's stretch alone in the energy)
 LEVEL_SWEEPS = 3
+#: ... and this many after the levels of more than ``FINE_LEVEL`` vertices, whose splits only need a
+#: local mend (the coarse levels set the balance): the synthetic dumbbell's refinement (9218 vertices,
+#: 44 levels) 6.5 -> 5.1 s, Chamfer 0.025 -> 0.026%, normals 3.6 -> 3.7 degrees, still none flipped
+FINE_SWEEPS = 1
+FINE_LEVEL = 1000
 
 
 def _tetrahedron(f4: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -200,7 +205,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
         remap = np.full(n, -1, dtype=np.int64)
         remap[sub] = np.arange(len(sub))
         fs = remap[fl]
-        s[sub] = relax_stretch(s[sub], fs, v[sub], sweeps=LEVEL_SWEEPS)
+        s[sub] = relax_stretch(s[sub], fs, v[sub], sweeps=LEVEL_SWEEPS if len(sub) <= FINE_LEVEL else FINE_SWEEPS)
     if sphere_flips(s, f).any():
         return None
     return s
