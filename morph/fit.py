@@ -249,15 +249,26 @@ def _graph_distance(rows: int, cols: int, source: int, limit: int) -> np.ndarray
     return np.where(np.isfinite(d), d, limit + 1)
 
 
-def fit(mesh: SourceMesh, settings: FitSettings | None = None, caster=None,
-        closest: ClosestPointIndex | None = None) -> FitResult:
-    """Fit the lattice of ``settings`` to ``mesh``: stage 1 (the paper) and, if enabled, the refinement."""
+def fit(mesh: SourceMesh, settings: FitSettings | None = None) -> FitResult:
+    """Fit the lattice of ``settings`` to ``mesh``: stage 1 (the paper) and, if enabled, the refinement,
+    both in the lattice's own frame (:mod:`morph.fit_frame`: a turned, moved, scaled copy of the source
+    with its frame turned the same way gets the same lattice, turned, moved and scaled)."""
+    from .fit_frame import FitFrame
+
     s = settings or FitSettings()
+    frame = FitFrame.of(choose_ellipsoid(mesh, s))
+    local = frame.mesh(mesh)
+    result = _fit_in_frame(local, frame.settings(s))
+    return FitResult(frame.lattice(result.lattice, local, mesh), result.stats)
+
+
+def _fit_in_frame(mesh: SourceMesh, s: FitSettings) -> FitResult:
+    """:func:`fit` on the source as it is (in the lattice's frame)."""
     stats = FitStats()
     t_start = time.perf_counter()
     rows, cols = s.rows, s.cols
-    if caster is None:
-        caster = make_caster(mesh)
+    caster = make_caster(mesh)
+    closest = None
     stats.timings_ms["build"] = float(getattr(caster, "build_ms", 0.0))
 
     ellipsoid = choose_ellipsoid(mesh, s)

@@ -58,7 +58,7 @@ def topology_warnings(mesh) -> list[str]:
 
 
 def fit_file(mesh_path, rows=None, cols=None, texture=None, settings_path=None, output=None,
-             export=None, report=None, heatmap=None, stage=None, caster=None):
+             export=None, report=None, heatmap=None, stage=None):
     """Fit one mesh file. Returns ``(FitResult, report_dict)``; writes only what was asked for."""
     settings = load_fit_settings(settings_path)
     changes = {}
@@ -83,7 +83,7 @@ def fit_file(mesh_path, rows=None, cols=None, texture=None, settings_path=None, 
     if heatmap is not None and report is None:
         raise MorphInputError("--heatmap: needs --report (the picture is part of the fit report)")
     mesh = load_mesh(mesh_path, texture=texture)
-    result: FitResult = fit(mesh, settings, caster=caster)
+    result: FitResult = fit(mesh, settings)
     result.stats.warnings[:0] = topology_warnings(mesh)
     from .report import fit_report
     rep = fit_report(mesh, result.lattice, result.stats)

@@ -292,7 +292,9 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     gain = np.ones(len(mesh.faces))
     gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
     density = lambda pl: gain[pl[1]]   # noqa: E731  (of placed lattice points)
-    if share > MAX_UNCOVERED and (envelope_share is None or envelope_wins(share)):   # flippers, feet
+    # flippers, feet: relaxed where the envelope would cover as much or more (a tie is common: both
+    # shares count the same 2048 samples; the penguin's map and envelope both leave 99 uncovered)
+    if share > MAX_UNCOVERED and (envelope_share is None or envelope_share() <= share):
         q2, placed2, relax = relax_density(q, placed, lattice.faces, place, density, ~keep,
                                            unit_points(lattice.rows, lattice.cols))
         share2 = uncovered_share(mesh, lattice.replace(positions=placed2[0]))

@@ -77,11 +77,11 @@ def _simplify(f: np.ndarray, v: np.ndarray):
         fa = cur[alive_face]
         e = np.concatenate([fa[:, [0, 1]], fa[:, [1, 2]], fa[:, [2, 0]]])
         e = np.unique(np.sort(e, axis=1), axis=0)
-        # shortest first; lengths equal to 1e-9 (the many equal edges of a symmetric low-poly model) in
-        # the order of their vertices, so that a rotated copy, whose lengths differ in the last bits,
-        # collapses the same edges and gets the same map
+        # shortest first; lengths equal to 1e-6 (the many equal edges of a symmetric low-poly model) in
+        # the order of their vertices, so that a copy whose lengths differ in the last bits (turned, or
+        # on the fit's grid, :mod:`morph.fit_frame`, which rounds to 1e-9) collapses the same edges
         length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
-        order = np.lexsort((e[:, 1], e[:, 0], np.round(length / max(length.max(), 1e-300) * 1e9)))
+        order = np.lexsort((e[:, 1], e[:, 0], np.round(length / max(length.max(), 1e-300) * 1e6)))
         touched = np.zeros(n, dtype=bool)
         done = []
         for a, b in e[order]:

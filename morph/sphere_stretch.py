@@ -15,7 +15,9 @@ so the minimum gives every region of the surface its share of the sphere; the in
 where a face is squeezed in one direction and drawn out in the other, so it keeps the map near
 conformal. Praun and Hoppe's term alone left the lattice long thin triangles where legs join the
 body (Triceratops 26 flipped, its 1st percentile of minimum angles 0.8 degrees; Male_Casual 191
-flipped, normals 22 degrees); with ``INVERSE_WEIGHT`` 3: 0, 2.1 degrees; 41 flipped, 16 degrees.
+flipped, normals 22 degrees); with ``INVERSE_WEIGHT`` 3: 0, 2.1 degrees; 41 flipped, 16 degrees
+(one order of the embedding's collapses of equal edges: with others, Triceratops 4 or 13 flipped,
+Male_Casual's normals 14.5-16).
 Unlike the density flow of :func:`morph.spherical.equalise_density`, whose vertex velocities are
 averages over a vertex's faces and so move a squeezed limb's tip hardly at all on a coarse mesh, this
 opens a squeezed limb one star at a time: the progressive embedding (:mod:`morph.sphere_embed`) runs

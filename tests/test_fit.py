@@ -126,12 +126,15 @@ def test_acceptance_meshes(assets, path, texture):
     assert (on < 1e-9 * mesh.diagonal).mean() > 0.999 and on.max() < 5e-3 * mesh.diagonal
 
 
-def test_rotated_and_scaled_source_gives_the_rotated_lattice(assets):
+@pytest.mark.parametrize("rel", ["keenan_crane/spot/spot_triangulated.obj", "quaternius/Triceratops/Triceratops.obj"])
+def test_rotated_and_scaled_source_gives_the_rotated_lattice(assets, rel):
     """Fitting a rotated, scaled copy with the lattice frame rotated the same way gives the rotated,
-    scaled lattice: exactly (to float32 ray precision) for the paper's stage, and within 0.1% of the
-    diagonal at every point after refinement (the refinement issue's criterion)."""
+    scaled lattice, within 0.1% of the diagonal at every point after refinement (the refinement issue's
+    criterion) and to rounding for the paper's stage: the fit runs in the lattice's frame on a grid
+    (morph.fit_frame). Triceratops, through the progressive embedding, had 476 of its 8194 points
+    more than 0.1% apart (at most 2.9%) before; its paper stage, 2 (grazing rays)."""
     from morph.lattice import rotation_from_euler_deg
-    mesh = load_mesh(assets / "keenan_crane/spot/spot_triangulated.obj")
+    mesh = load_mesh(assets / rel)
     rot = rotation_from_euler_deg([20.0, -35.0, 50.0])
     scale = 2.5
     moved = SourceMesh(**{**mesh.__dict__, "vertices": scale * mesh.vertices @ rot.T, "normals": mesh.normals @ rot.T})
