@@ -107,7 +107,9 @@ class _Stars:
         self.counts = counts
 
     def sums(self, x):
-        """Per vertex of the set, the sum of ``x`` (per star face) over its star."""
+        """Per vertex of the set, the sum of ``x`` (per star face, ``(m,)`` or ``(m, 3)``) over its star."""
+        if x.ndim == 2:
+            return np.stack([self.sums(x[:, d]) for d in range(x.shape[1])], axis=1)
         return np.bincount(self.owner, weights=x, minlength=len(self.ids))
 
 
@@ -156,9 +158,9 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
             b, c = s[st.b], s[st.c]
             bc = cross(b, c)
             e, gf, det = _star_gradient(x, b, c, bc, st.l2, st.w)
-            g = np.stack([st.sums(gf[:, d]) for d in range(3)], axis=1)
+            g = st.sums(gf)
             g -= (g * x0).sum(axis=1)[:, None] * x0
-            mean = normalise(np.stack([st.sums((b + c)[:, d]) for d in range(3)], axis=1)) - x0
+            mean = normalise(st.sums(b + c)) - x0
             mean -= (mean * x0).sum(axis=1)[:, None] * x0
             reach = st.sums(np.linalg.norm(b - x, axis=1) + np.linalg.norm(c - b, axis=1)
                             + np.linalg.norm(x - c, axis=1)) / (3 * np.maximum(st.counts, 1))
