@@ -118,34 +118,38 @@ def _normals(t: np.ndarray) -> np.ndarray:
 
 
 def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, which: np.ndarray, closest,
-             source_normals: np.ndarray) -> np.ndarray:
+             source_normals: np.ndarray, normals_at) -> np.ndarray:
     """The report's test on the faces ``which``: a normal against the source's at the closest point of
-    the face's centre. Faces whose normal is clearly with the source faces their corners lie on
-    (cosine at least ``SUSPECT_COS`` for all of them) get the nearest sites' triangles only (cheap where
-    the source's triangles are large), and the exact query only where those say flipped; the others
-    the exact query."""
+    the face's centre (``normals_at(face, bary)``: :meth:`morph.mesh_io.SourceMesh.normals_at`, the
+    pseudo-normal on an edge). Faces whose normal is clearly with the source faces their corners lie on
+    (cosine at least ``SUSPECT_COS`` with ``source_normals`` for all of them) get the nearest sites'
+    triangles only (cheap where the source's triangles are large), and the exact query only where
+    those say flipped; the others the exact query."""
     nrm = _normals(points[faces[which]])
     centre = points[faces[which]].mean(axis=1)
     agree = np.einsum("kd,kjd->kj", nrm, source_normals[source_face[faces[which]]]).min(axis=1)
-    face = closest.query(centre, k=4, exact=False).face
-    exact = np.flatnonzero((agree < SUSPECT_COS) | (np.einsum("ij,ij->i", nrm, source_normals[face]) < 0))
+    c = closest.query(centre, k=4, exact=False)
+    face, bary = c.face, c.bary
+    exact = np.flatnonzero((agree < SUSPECT_COS) | (np.einsum("ij,ij->i", nrm, normals_at(face, bary)) < 0))
     if len(exact):
-        face[exact] = closest.query(centre[exact]).face
-    return np.einsum("ij,ij->i", nrm, source_normals[face]) < 0
+        e = closest.query(centre[exact])
+        face[exact], bary[exact] = e.face, e.bary
+    return np.einsum("ij,ij->i", nrm, normals_at(face, bary)) < 0
 
 
-def _flipped_exact(points, faces, which, closest, source_normals) -> tuple[np.ndarray, np.ndarray]:
-    """The report's test itself on the faces ``which``: a normal against the source's face normal at
-    the closest point of the face's centre (exact query); and the centre's distance from the source."""
+def _flipped_exact(points, faces, which, closest, normals_at) -> tuple[np.ndarray, np.ndarray]:
+    """The report's test itself on the faces ``which``: a normal against the source's normal
+    (``normals_at``, as in :func:`_flipped`) at the closest point of the face's centre (exact query);
+    and the centre's distance from the source."""
     t = points[faces[which]]
     c = closest.query(t.mean(axis=1))
-    return np.einsum("ij,ij->i", _normals(t), source_normals[c.face]) < 0, c.distance
+    return np.einsum("ij,ij->i", _normals(t), normals_at(c.face, c.bary)) < 0, c.distance
 
 
 def flipped_faces(placed: tuple, faces: np.ndarray, closest, mesh) -> np.ndarray:
     """The faces of a lattice placed on the source ``mesh`` (``placed``: positions, source face,
     barycentrics) that the repair counts as flipped (the report's test)."""
-    return _flipped(placed[0], placed[1], faces, np.arange(len(faces)), closest, mesh.face_normals())
+    return _flipped(placed[0], placed[1], faces, np.arange(len(faces)), closest, mesh.face_normals(), mesh.normals_at)
 
 
 def _grid_spacing(verts, q, adj) -> np.ndarray:
@@ -367,7 +371,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     pos, sface, sbary = (x.copy() for x in placed)
     # (the alignment round checks the faces it moves exactly, at the end)
     flipped = (np.zeros(len(faces), dtype=bool) if align else
-               _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals))
+               _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals, mesh.normals_at))
     before = int(flipped.sum())
     incidence = face_incidence(faces, n)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
@@ -390,7 +394,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         if align:
             aligned[near] = alignment(near)
         if flips:
-            flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals)
+            flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals, mesh.normals_at)
 
     def run(bad, count, passes, scorer=_score, wide=True, chunk=CHUNK, within=None):
         """Passes over the corners of the faces ``bad()`` until ``count()`` stalls; returns the passes.
@@ -491,11 +495,11 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     def before(need):
         idx = np.flatnonzero(need & ~known)
         if len(idx):
-            was[idx], d = _flipped_exact(pos0, faces, touched[idx], closest, source_normals)
+            was[idx], d = _flipped_exact(pos0, faces, touched[idx], closest, mesh.normals_at)
             far[idx] = np.maximum(d, near_enough) + margin
             known[idx] = True
     reverted = 0
-    now, dist = _flipped_exact(pos, faces, touched, closest, source_normals)
+    now, dist = _flipped_exact(pos, faces, touched, closest, mesh.normals_at)
     flipped[touched] |= now
     while len(touched):
         before(flipped[touched] | (dist > near_enough + margin))
@@ -513,7 +517,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         near = np.unique(incidence[np.flatnonzero(back)].indices)
         refresh(near, flips=True)
         # the report's tests again where a corner went back (all of them among the touched faces)
-        now, dist[np.searchsorted(touched, near)] = _flipped_exact(pos, faces, near, closest, source_normals)
+        now, dist[np.searchsorted(touched, near)] = _flipped_exact(pos, faces, near, closest, mesh.normals_at)
         flipped[near] |= now
     label = "straddling" if crease else "misaligned"
     return (pos, sface, sbary), {f"{label}_before": misaligned_before,

@@ -97,6 +97,48 @@ class SourceMesh:
         length = np.linalg.norm(n, axis=1, keepdims=True)
         return n / np.where(length > 0, length, 1.0)
 
+    @cached_property
+    def _pseudo_normal_parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """For :meth:`normals_at`: the face across the edge opposite each corner on the welded mesh
+        ``(m, 3)`` (-1 where not exactly one), and the welded vertices' angle-weighted normals."""
+        from .spherical import face_across
+
+        wv, wf = self.welded
+        fn = self.face_normals()
+        tri = wv[wf]
+        vn = np.zeros_like(wv)
+        for k in range(3):
+            a, b = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
+            cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+            np.add.at(vn, wf[:, k], np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * fn)
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        return face_across(wf), vn
+
+    def normals_at(self, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        """The surface's normal ``(k, 3)`` at points given by ``face (k,)`` and barycentrics ``(k, 3)``:
+        the face's normal inside it; on an edge (one barycentric exactly 0) or at a vertex (two), the
+        angle-weighted pseudo-normal (Baerentzen and Aanaes 2005): the mean of the two faces' normals on
+        the edge, the angle-weighted mean of the normals of the faces around the vertex (welded).
+        Where two faces are equally close to a query, their closest points are the same edge or vertex
+        point, so this does not depend on which face a closest-point query names."""
+        face = np.asarray(face, dtype=np.int64)
+        bary = np.asarray(bary)
+        across, vn = self._pseudo_normal_parts
+        out = self.face_normals()[face]
+        zero = bary == 0
+        count = zero.sum(axis=1)
+        edge = np.flatnonzero(count == 1)
+        if len(edge):
+            other = across[face[edge], np.argmax(zero[edge], axis=1)]
+            ok = other >= 0
+            mean = out[edge[ok]] + self.face_normals()[other[ok]]
+            out[edge[ok]] = mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+        corner = np.flatnonzero(count == 2)
+        if len(corner):
+            _, wf = self.welded
+            out[corner] = vn[wf[face[corner], np.argmin(zero[corner], axis=1)]]
+        return out
+
     def face_areas(self) -> np.ndarray:
         tri = self.vertices[self.faces]
         return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)

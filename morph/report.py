@@ -10,8 +10,9 @@ Normal deviation: the angle between the source's face normal at each source samp
 face normal at its closest lattice point (and the other way round), averaged.
 
 Lattice face quality: degenerate faces (area below ``1e-12`` of the squared diagonal, or an angle
-below 1e-3 degrees), flipped faces (normal opposite to the source's normal at the face's closest source
-point), and minimum-angle percentiles.
+below 1e-3 degrees), flipped faces (normal opposite to the source's normal at the closest source point
+of the face's centre: the face normal there, or on an edge or at a vertex of the source the
+angle-weighted pseudo-normal, :meth:`morph.mesh_io.SourceMesh.normals_at`), and minimum-angle percentiles.
 """
 
 from __future__ import annotations
@@ -48,8 +49,9 @@ def degenerate_faces(points: np.ndarray, faces: np.ndarray, diagonal: float) -> 
 
 
 def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
-                 src_index: ClosestPointIndex | None = None, src_face_normals: np.ndarray | None = None) -> dict:
-    """Degenerate / flipped counts and minimum-angle statistics of a triangle mesh."""
+                 src_index: ClosestPointIndex | None = None, source: SourceMesh | None = None) -> dict:
+    """Degenerate / flipped counts and minimum-angle statistics of a triangle mesh; flipped (module doc)
+    where ``source`` (with its closest-point index ``src_index``) is given."""
     t = points[faces]
     cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     ang = triangle_angles(points, faces).min(axis=1)
@@ -58,10 +60,10 @@ def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
            "min_angle_deg": {"min": float(ang.min()), "p1": float(np.percentile(ang, 1)),
                              "p5": float(np.percentile(ang, 5)), "p50": float(np.percentile(ang, 50))},
            "share_min_angle_ge_2deg": float((ang >= 2.0).mean())}
-    if src_index is not None:
-        c = src_index.query(t.mean(axis=1))
+    if source is not None:
+        c = (src_index or ClosestPointIndex(source.vertices, source.faces)).query(t.mean(axis=1))
         n = cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), 1e-300)
-        out["flipped"] = int(((np.einsum("ij,ij->i", n, src_face_normals[c.face]) < 0) & ~degenerate).sum())
+        out["flipped"] = int(((np.einsum("ij,ij->i", n, source.normals_at(c.face, c.bary)) < 0) & ~degenerate).sum())
     return out
 
 
@@ -138,7 +140,7 @@ def fit_report(mesh: SourceMesh, lattice: Lattice, stats, src_index: ClosestPoin
         "status_counts": status_counts,
         "attribute_cases": case_counts,
         "distance": surface_comparison(mesh, lattice.positions, faces, src_index),
-        "quality": face_quality(lattice.positions, faces, mesh.diagonal, src_index, mesh.face_normals()),
+        "quality": face_quality(lattice.positions, faces, mesh.diagonal, src_index, mesh),
         "refinement": stats.refine,
         "rays": stats.rays,
         "timings_ms": stats.timings_ms,

@@ -155,3 +155,68 @@ def _euler_xyz(r):
     ax = np.arctan2(r[2, 1], r[2, 2])
     az = np.arctan2(r[1, 0], r[0, 0])
     return np.degrees([ax, ay, az])
+
+
+def test_normals_at_edges_and_corners_are_pseudo_normals():
+    """On a box: inside a face its normal; on an edge (one barycentric 0) the mean of its two faces';
+    at a corner (two barycentrics 0) the angle-weighted mean of the faces around it, (1, 1, 1)/sqrt 3
+    at the corner of three right angles, whichever face names the point."""
+    box = mesh_from_trimesh(trimesh.creation.box([2.0, 2.0, 2.0]), "box")
+    fn = box.face_normals()
+    f = 0
+    inside = box.normals_at([f], [[0.2, 0.3, 0.5]])
+    assert np.allclose(inside, fn[f])
+    # every face's three edges and three corners
+    for f in range(len(box.faces)):
+        for k in range(3):
+            b = np.full(3, 0.5)
+            b[k] = 0.0
+            edge = box.normals_at([f], [b])[0]
+            mid = 0.5 * (box.vertices[box.faces[f, (k + 1) % 3]] + box.vertices[box.faces[f, (k + 2) % 3]])
+            # the edge's two faces: the box's faces whose plane holds the edge's middle
+            planes = [g for g in range(len(box.faces)) if abs(np.dot(mid - box.vertices[box.faces[g, 0]], fn[g])) < 1e-12
+                      and np.dot(fn[g], fn[f]) > -0.5]
+            axes = {tuple(np.round(fn[g])) for g in planes}
+            expected = np.sum([np.array(a) for a in axes], axis=0)
+            expected = expected / np.linalg.norm(expected)
+            assert np.allclose(edge, expected if len(axes) == 2 else fn[f]), (f, k, axes)
+            c = np.zeros(3)
+            c[k] = 1.0
+            corner = box.normals_at([f], [c])[0]
+            assert np.allclose(corner, np.sign(box.vertices[box.faces[f, k]]) / np.sqrt(3)), (f, k)
+
+
+def test_report_flipped_count_at_a_crease_does_not_depend_on_the_face_named():
+    """A lattice triangle over a box's edge, its normal turned 100 degrees from one face and 10 from the
+    other: its centre's closest point is on the edge, equally on both faces, and the face normal alone
+    would count it flipped or not as the query names one face or the other. The report takes the
+    edge's pseudo-normal, the same from both faces: not flipped; turned inward, flipped."""
+    from morph.closest import point_triangle
+    from morph.report import face_quality
+    box = mesh_from_trimesh(trimesh.creation.box([2.0, 2.0, 2.0]), "box")
+    # the edge x = 1, z = 1 (faces +x and +z); a triangle just outside its middle
+    n = np.array([np.sin(np.radians(100)), 0.0, np.cos(np.radians(100))])
+    u = np.array([0.0, 1.0, 0.0])
+    w = np.cross(n, u)
+    centre = np.array([1.0, 0.0, 1.0]) + 1e-3 * np.array([1.0, 0.0, 1.0]) / np.sqrt(2)
+    tri = np.array([0.1 * w - 0.1 * u, 0.1 * w + 0.1 * u, -0.2 * w])
+    tri += centre - tri.mean(axis=0)
+    faces = np.array([[0, 1, 2]])
+    if np.dot(np.cross(tri[1] - tri[0], tri[2] - tri[0]), n) < 0:
+        faces = faces[:, ::-1].copy()
+    # every face of the box as close to the centre as the closest: on the +x and on the +z side
+    t = box.vertices[box.faces]
+    m = len(t)
+    point, bary = point_triangle(np.repeat(centre[None], m, axis=0), t[:, 0], t[:, 1], t[:, 2])
+    d = np.linalg.norm(point - centre, axis=1)
+    tied = np.flatnonzero(np.isclose(d, d.min(), rtol=1e-12, atol=0))
+    fn = box.face_normals()
+    assert {tuple(np.round(fn[g]) + 0.0) for g in tied} == {(1.0, 0.0, 0.0), (0.0, 0.0, 1.0)}
+    assert np.isclose(d.min(), 1e-3) and (bary[tied] == 0).any(axis=1).all()
+    # the face normal alone: with one face, against the other ...
+    assert np.dot(n, [0, 0, 1]) < 0 < np.dot(n, [1, 0, 0])
+    # ... the pseudo-normal: the same from each tied face, and with the triangle
+    pseudo = box.normals_at(tied, bary[tied])
+    assert np.allclose(pseudo, np.array([1.0, 0.0, 1.0]) / np.sqrt(2))
+    assert face_quality(tri, faces, box.diagonal, None, box)["flipped"] == 0
+    assert face_quality(tri, faces[:, ::-1].copy(), box.diagonal, None, box)["flipped"] == 1
