@@ -20,9 +20,9 @@ lattice through a **map from the sphere onto the source** whenever the source al
   points keep their order on the surface; the inside of a vase, the hollow under a cap and a waist are
   reached because they are part of the map. Where the map leaves more than ``MAX_UNCOVERED`` of the
   source uncovered (its density equalisation stalls on the tiny faces of a squeezed flipper or foot),
-  and the envelope refinement would cover more, the lattice is evened out on the source through the
-  map (:mod:`morph.lattice_relax`), and kept if that cuts the uncovered share by a fifth or more. It
-  moves the lattice off the layout the models share, so it is the last resort before the envelope.
+  the lattice is evened out on the source through the map (:mod:`morph.lattice_relax`), and kept if
+  that cuts the uncovered share by a fifth or more. It moves the lattice off the layout the models
+  share, so it is the last resort before the envelope (which is kept where it still covers more).
   Lattice triangles still left facing away from the surface (across a horn tip or a crease), then
   those left thin (a minimum angle under 2 degrees, where the equalised map shears), have their
   corners moved on the sphere (:mod:`morph.flip_repair`); not where the envelope's lattice is kept.
@@ -196,9 +196,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
     the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
     than ``MAX_CONFORMAL_SPREAD``. A map that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed
-    (:mod:`morph.lattice_relax`) where ``envelope_share()`` (the envelope refinement's uncovered share,
-    auto only) is smaller or where it is None; where the envelope still covers more after that, the
-    caller keeps the envelope's lattice, so the flip repair is not run (``"flip_repair": None``).
+    (:mod:`morph.lattice_relax`), kept where that leaves at most ``RELAX_KEEP`` of the share; where
+    ``envelope_share()`` (the envelope refinement's uncovered share, auto only; None: never) is still
+    smaller, the caller keeps the envelope's lattice, so the flip repair is not run
+    (``"flip_repair": None``).
     Lattice points on the fan of a hole that a left-out body plugs are moved onto it
     (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None and needed)."""
     t0 = time.perf_counter()
@@ -292,9 +293,12 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     gain = np.ones(len(mesh.faces))
     gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
     density = lambda pl: gain[pl[1]]   # noqa: E731  (of placed lattice points)
-    # flippers, feet: relaxed where the envelope would cover as much or more (a tie is common: both
-    # shares count the same 2048 samples; the penguin's map and envelope both leave 99 uncovered)
-    if share > MAX_UNCOVERED and (envelope_share is None or envelope_share() <= share):
+    # flippers, feet: relaxed, whether or not the envelope would cover more than the map as it is (the
+    # penguin's map leaves 3-6% as the lattice frame turns by half a degree and the envelope about as
+    # much: relaxed only where the envelope covered as much or more, its Hausdorff distance was 1.7-3.8%,
+    # 2 of 5 turns within 2%; relaxed in every turn, 1.7-2.6%, and its F-score 0.988-0.996); not for
+    # the area of bodies the map leaves out, which no relaxation covers (Suzanne's eyes)
+    if share - sm.left_out_area_share > MAX_UNCOVERED:
         q2, placed2, relax = relax_density(q, placed, lattice.faces, place, density, ~keep,
                                            unit_points(lattice.rows, lattice.cols))
         share2 = uncovered_share(mesh, lattice.replace(positions=placed2[0]))
@@ -468,8 +472,8 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
             envelope["fit"] = (other, other_stats)
         return envelope["fit"]
 
-    # the relaxation moves the lattice off the layout shared across models, so it is the last resort
-    # before the envelope: only where the envelope would cover more than the map
+    # the relaxation moves the lattice off the layout shared across models, so it is the last resort:
+    # only where the map leaves more than MAX_UNCOVERED uncovered (then the envelope is measured too)
     envelope_share = None if method == "spherical" else (lambda: envelope_fit()[1]["uncovered_check"])
     out, stats = None, "refine_method = 'envelope'"
     if method != "envelope":

@@ -306,6 +306,21 @@ def test_lattice_relaxation_evens_out_a_crowded_lattice():
     assert triangle_angles(placed[0], faces).min() >= 2.0
 
 
+def test_a_map_that_leaves_feet_uncovered_is_relaxed_even_where_the_envelope_covers_no_more(assets):
+    """The penguin with its lattice frame turned by half a degree: the map leaves over 3% of the area
+    uncovered (its feet and flippers) and the envelope about as much. The lattice relaxation runs and is
+    kept (without it, 5.7% uncovered, Hausdorff 3.8%, F-score 0.967), and the fit meets the star-like
+    tier's Chamfer and F-score and 3% Hausdorff."""
+    mesh = load_mesh(assets / "odedstein_meshes/penguin/penguin.obj")
+    res = fit(mesh, FitSettings(refine=True, rotation=(0.5, 0.0, 0.0)))
+    relax = res.stats.refine["relax"]
+    assert relax is not None and relax["kept"], res.stats.refine
+    before, after = relax["uncovered_check"]
+    assert before > 0.03 and after <= 0.5 * before, relax
+    d = fit_report(mesh, res.lattice, res.stats)["distance"]
+    assert d["chamfer_pct"] <= 0.1 and d["fscore_0.5pct"]["f"] >= 0.97 and d["hausdorff_pct"] <= 3.0, d
+
+
 def test_a_collapsed_conformal_map_is_caught():
     """Two balls joined by a thin bar (a waist): the conformal flow pinches the bar and the map collapses
     onto two points of the sphere. The refinement must see it (its triangles cover almost none of the
