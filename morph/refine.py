@@ -14,7 +14,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
   relaxation (:mod:`morph.sphere_stretch`) brings it toward the same curvature weight). The map is turned to
   the lattice frame by the rotation that best matches the stage-1 ray hits (Kabsch), so the paper's
   layout is kept: ring ``r`` near the heights the paper's slices give it, column 0 toward the frame's
-  ``x``. Each lattice point's direction on the unit sphere is then looked up in the map: its source
+  ``x``; near each pole the columns are turned on the sphere so that the pole's fan is as even on the
+  surface as on the sphere, where that mends more than it harms (:mod:`morph.pole_caps`). Each lattice point's direction on the unit sphere is then looked up in the map: its source
   triangle and barycentrics give its position (exactly on the source) and its attributes by the fit's
   rules. Because the lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice
   points keep their order on the surface; the inside of a vase, the hollow under a cap and a waist are
@@ -56,6 +57,7 @@ from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice,
 from .flip_repair import flipped_faces, repair_flips
 from .creases import CreaseArcs
 from .hole_plugs import HolePlugs
+from .pole_caps import even_pole_caps
 from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
 from .source_split import split_levels, split_source, to_child, to_parent
@@ -286,6 +288,24 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             best = tried
             break
     pull, share, q, placed = best
+    # the pole fans as even on the surface as on the sphere, where that mends more than it harms
+    current = {"placed": placed, "score": _cap_score(placed, lattice.faces, mesh), "share": share}
+    # (as for the layout pull: no more than LAYOUT_SLACK more uncovered, nor past MAX_UNCOVERED)
+    cap_limit = share + LAYOUT_SLACK if share > MAX_UNCOVERED else min(share + LAYOUT_SLACK, MAX_UNCOVERED)
+
+    def accept(trial):
+        tried = place(trial)
+        score = _cap_score(tried, lattice.faces, mesh)
+        if score[0] > current["score"][0] or score[1] >= current["score"][1]:
+            return False
+        tried_share = uncovered_share(mesh, lattice.replace(positions=tried[0]))
+        if tried_share > cap_limit:
+            return False
+        current.update(placed=tried, score=score, share=tried_share)
+        return True
+    q_caps, caps = even_pole_caps(q, placed[0], lattice.rows, lattice.cols, lattice.faces, accept)
+    if any(c["applied"] for c in caps.values()):
+        q, placed, share = q_caps, current["placed"], current["share"]
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     relax = None
     envelope_wins = lambda share: envelope_share is not None and envelope_share() < share   # noqa: E731
@@ -321,12 +341,22 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     misfit = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", hit_sphere @ rot.T, directions[hit]), -1, 1)))
     return out, {"method": f"spherical map ({start}), turned to the stage-1 hits",
                  "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
-                 "layout_pull": pull, "uncovered_check": share, "flip_repair": mend, "relax": relax,
+                 "layout_pull": pull, "pole_caps": caps, "uncovered_check": share, "flip_repair": mend, "relax": relax,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
                  "repairs": list(sm.notes) + ([f"{plugs.count} holes plugged by the bodies left out (eyes in their "
                                                "sockets): the lattice follows those bodies there"] if plugs.any else []),
                  "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
+
+
+def _cap_score(placed: tuple, faces: np.ndarray, mesh) -> tuple[int, int]:
+    """What a pole cap's correction may not make worse and must make better: the lattice triangles
+    facing away from one of their corners' source faces, and those with an angle under 2 degrees."""
+    pos, sface = placed[0], placed[1]
+    t = pos[faces]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    away = (np.einsum("kd,kjd->kj", n, mesh.face_normals()[sface[faces]]) < 0).any(axis=1)
+    return int(away.sum()), int((triangle_angles(pos, faces).min(axis=1) < 2.0).sum())
 
 
 #: where the flip repair leaves flipped triangles, the lattice is relaxed within this many grid rings of

@@ -1,0 +1,52 @@
+"""The lattice's pole caps made even on the surface (morph/pole_caps.py)."""
+
+import numpy as np
+
+from morph.lattice import lattice_faces, unit_points
+from morph.pole_caps import FADE_RINGS, FULL_RINGS, MIN_APEX_DEG, even_pole_caps
+from morph.report import triangle_angles
+from morph.spherical import sphere_flips
+
+
+def _apex_deg(positions, pole, ring):
+    d = positions[ring] - positions[pole]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", d, np.roll(d, -1, axis=0)), -1, 1)))
+
+
+def test_a_stretched_pole_fan_gets_even_apex_angles_again():
+    """The map is a 4:1 stretch across the pole axis (a prolate tip seen end on): on the surface the
+    fans' apex angles spread from under 1 to over 10 degrees. After the correction every apex angle is
+    at least MIN_APEX_DEG less a tenth, the grid does not fold on the sphere, the rings keep their
+    latitudes, points beyond the corrected rings do not move, and fewer triangles are under 2 degrees."""
+    rows, cols = 64, 128
+    faces = lattice_faces(rows, cols)
+    stretch = np.diag([4.0, 1.0, 1.0])         # the pole axis is y: x is across it
+
+    def place(q):
+        return q @ stretch
+
+    q = unit_points(rows, cols)
+    n = rows * cols
+    north, south = np.arange(cols), (rows - 1) * cols + np.arange(cols)
+    before = _apex_deg(place(q), n, north)
+    assert before.min() < 1.0 and before.max() > 10.0
+    q2, stats = even_pole_caps(q, place(q), rows, cols, faces)
+    assert stats["north"]["applied"] and stats["south"]["applied"], stats
+    for pole, ring in ((n, north), (n + 1, south)):
+        apex = _apex_deg(place(q2), pole, ring)
+        assert apex.min() >= MIN_APEX_DEG - 0.1, apex.min()
+    assert not sphere_flips(q2, faces).any()
+    assert np.allclose(q2[:, 1], q[:, 1])                        # latitudes kept
+    far = FULL_RINGS + FADE_RINGS
+    assert np.array_equal(q2[far * cols:(rows - far) * cols], q[far * cols:(rows - far) * cols])
+    thin = lambda qq: int((triangle_angles(place(qq), faces).min(axis=1) < 2.0).sum())   # noqa: E731
+    assert thin(q2) < thin(q), (thin(q2), thin(q))
+
+
+def test_an_even_fan_is_left_as_it_is():
+    """On the identity map (the unfitted lattice) the fans are even already: nothing moves."""
+    rows, cols = 16, 32
+    q = unit_points(rows, cols)
+    q2, stats = even_pole_caps(q, q.copy(), rows, cols, lattice_faces(rows, cols))
+    assert np.allclose(q2, q, atol=1e-12), np.abs(q2 - q).max()
