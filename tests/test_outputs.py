@@ -89,8 +89,9 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
             # legs, horns and tail reached through the progressive embedding and its stretch relaxation:
             # the refinement issue's hard-tier thresholds (Chamfer <= 0.3%, Hausdorff <= 5%, F-score >=
             # 0.90, normals <= 12 degrees, 99% with a minimum angle of 2 degrees or more) but time and
-            # flipped triangles: 0, 4 or 13 are left, as the order of the embedding's collapses of equal
-            # edges falls (a tie rule: the same for a turned copy, arbitrary for the figure)
+            # flipped triangles: 1 here, 0 or 1 as the frame turns by half a degree, 0-13 as the order of
+            # the embedding's collapses of equal edges falls (a tie rule: the same for a turned copy,
+            # arbitrary for the figure)
             assert "progressive embedding" in report["refinement"]["method"], report["refinement"]
             d = report["distance"]
             assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d

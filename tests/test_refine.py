@@ -86,6 +86,11 @@ def test_vase_inside_is_covered(assets):
     assert np.percentile(d, 99) <= 0.01 * mesh.diagonal, np.percentile(d, 99) / mesh.diagonal
     rep = fit_report(mesh, res.lattice, res.stats)
     assert rep["distance"]["chamfer_pct"] <= 0.3 and rep["distance"]["hausdorff_pct"] <= 5.0, rep["distance"]
+    # every hard-tier threshold of the refinement issue but time: F-score, normals, no flipped lattice
+    # triangle (the pole fan on its bottom, evened by morph/pole_caps.py; 0 in 4 of 5 half-degree turns
+    # of the frame, benchmarks/bench_refine_spread.py) and 99% with a minimum angle of 2 degrees or more
+    assert rep["distance"]["fscore_0.5pct"]["f"] >= 0.90 and rep["distance"]["normal_deviation_deg"]["mean"] <= 12.0
+    assert rep["quality"]["flipped"] == 0 and rep["quality"]["share_min_angle_ge_2deg"] >= 0.99, rep["quality"]
 
 
 def test_repairs_make_real_sources_sphere_like(assets):
