@@ -13,7 +13,8 @@ of best fit through it) against their azimuths on the sphere, and moves the colu
 (their azimuths only: every ring keeps its latitude, so the rows keep their heights) so that on the
 surface every apex angle is at least ``MIN_APEX_DEG``: the small ones are raised to it and the others
 shrunk in proportion to what they have over it (the least change that does it). The first
-``FULL_RINGS`` rings take all of the correction, the next ``FADE_RINGS`` less and less. A pole whose fan
+``FULL_RINGS`` rings take all of the correction, the next ``FADE_RINGS`` less and less (at 64 rows;
+:func:`cap_extent`). A pole whose fan
 folds on the surface, whose correction would fold the grid on the sphere, or that ``accept`` refuses
 (:func:`morph.refine.refine_spherical`: no more triangles facing away from their corners' faces, fewer
 under 2 degrees, no more uncovered than a layout pull may leave) is left as it was. The jack's
@@ -25,10 +26,23 @@ from __future__ import annotations
 
 import numpy as np
 
-#: rings that take all of the correction, and rings over which it then fades out (jack: 6 and 10 left
-#: 156 triangles under 2 degrees after the repair, 3 and 12 left 232, 10 and 16 left 44; 16 and 24 folded)
+#: rings that take all of the correction, and rings over which it then fades out, at 64 rows (in
+#: proportion at others; jack: 6 and 10 left 156 triangles under 2 degrees after the repair, 3 and 12
+#: left 232, 10 and 16 left 44; 16 and 24 folded)
 FULL_RINGS = 10
 FADE_RINGS = 16
+
+
+def cap_extent(rows: int) -> tuple[int, int]:
+    """``(full, fade)`` rings for a lattice of ``rows`` rings: ``FULL_RINGS`` and ``FADE_RINGS`` at 64
+    rows, in proportion at others, the two caps never meeting."""
+    full = max(1, round(FULL_RINGS * rows / 64))
+    fade = max(1, round(FADE_RINGS * rows / 64))
+    over = full + fade - rows // 2
+    if over > 0:
+        fade = max(0, fade - over)
+        full = min(full, rows // 2 - fade)
+    return full, fade
 #: the fan's apex angles on the surface are lifted to at least this (the unfitted lattice's 2.8 degrees
 #: less what the surface's tilt within a fan triangle takes)
 MIN_APEX_DEG = 2.4
@@ -98,8 +112,9 @@ def even_pole_caps(q: np.ndarray, positions: np.ndarray, rows: int, cols: int, f
     out = q.copy()
     stats = {}
     floor = np.radians(MIN_APEX_DEG)
+    full, fade = cap_extent(rows)
     for name, pole, north in (("north", rows * cols, True), ("south", rows * cols + 1, False)):
-        rings = cap_rings(rows, cols, north, FULL_RINGS + FADE_RINGS)
+        rings = cap_rings(rows, cols, north, full + fade)
         p = q[pole]
         e1, e2 = _tangent(p, q[rings[0][0]])
         first = _log(q[rings[0]], p, e1, e2)
@@ -118,7 +133,7 @@ def even_pole_caps(q: np.ndarray, positions: np.ndarray, rows: int, cols: int, f
         turn = sign * (wanted - sphere_az)
         trial = out.copy()
         for k, ids in enumerate(rings):
-            w = float(np.clip(1.0 - (k - FULL_RINGS + 1) / (FADE_RINGS + 1), 0.0, 1.0))
+            w = float(np.clip(1.0 - (k - full + 1) / (fade + 1), 0.0, 1.0))
             c = _log(q[ids], p, e1, e2)
             r, az = np.linalg.norm(c, axis=1), np.arctan2(c[:, 1], c[:, 0]) + w * turn
             trial[ids] = _exp(np.stack([r * np.cos(az), r * np.sin(az)], axis=1), p, e1, e2)

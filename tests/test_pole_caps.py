@@ -3,7 +3,7 @@
 import numpy as np
 
 from morph.lattice import lattice_faces, unit_points
-from morph.pole_caps import FADE_RINGS, FULL_RINGS, MIN_APEX_DEG, even_pole_caps
+from morph.pole_caps import MIN_APEX_DEG, cap_extent, even_pole_caps
 from morph.report import triangle_angles
 from morph.spherical import sphere_flips
 
@@ -38,7 +38,7 @@ def test_a_stretched_pole_fan_gets_even_apex_angles_again():
         assert apex.min() >= MIN_APEX_DEG - 0.1, apex.min()
     assert not sphere_flips(q2, faces).any()
     assert np.allclose(q2[:, 1], q[:, 1])                        # latitudes kept
-    far = FULL_RINGS + FADE_RINGS
+    far = sum(cap_extent(rows))
     assert np.array_equal(q2[far * cols:(rows - far) * cols], q[far * cols:(rows - far) * cols])
     thin = lambda qq: int((triangle_angles(place(qq), faces).min(axis=1) < 2.0).sum())   # noqa: E731
     assert thin(q2) < thin(q), (thin(q2), thin(q))
@@ -50,3 +50,10 @@ def test_an_even_fan_is_left_as_it_is():
     q = unit_points(rows, cols)
     q2, stats = even_pole_caps(q, q.copy(), rows, cols, lattice_faces(rows, cols))
     assert np.allclose(q2, q, atol=1e-12), np.abs(q2 - q).max()
+
+
+def test_the_caps_scale_with_the_rows_and_never_meet():
+    assert cap_extent(64) == (10, 16)
+    for rows in range(2, 200):
+        full, fade = cap_extent(rows)
+        assert full >= 1 and fade >= 0 and full + fade <= max(1, rows // 2), rows
