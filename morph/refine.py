@@ -15,9 +15,9 @@ lattice through a **map from the sphere onto the source** whenever the source al
   the lattice frame by the rotation that best matches the stage-1 ray hits (Kabsch), so the paper's
   layout is kept: ring ``r`` near the heights the paper's slices give it, column 0 toward the frame's
   ``x``; near each pole the columns are turned on the sphere so that the pole's fan is as even on the
-  surface as on the sphere, where that mends more than it harms (:mod:`morph.pole_caps`). Each lattice point's direction on the unit sphere is then looked up in the map: its source
-  triangle and barycentrics give its position (exactly on the source) and its attributes by the fit's
-  rules. Because the lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice
+  surface as on the sphere, where that mends more than it harms (:mod:`morph.pole_caps`). Each lattice
+  point's direction on the unit sphere is then looked up in the map: its source triangle and
+  barycentrics give its position (exactly on the source) and its attributes by the fit's rules. Because the lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice
   points keep their order on the surface; the inside of a vase, the hollow under a cap and a waist are
   reached because they are part of the map. Where the map leaves more than ``MAX_UNCOVERED`` of the
   source uncovered (its density equalisation stalls on the tiny faces of a squeezed flipper or foot),
@@ -316,7 +316,8 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     # flippers, feet: relaxed, whether or not the envelope would cover more than the map as it is (the
     # penguin's map leaves 3-6% as the lattice frame turns by half a degree and the envelope about as
     # much: relaxed only where the envelope covered as much or more, its Hausdorff distance was 1.7-3.8%,
-    # 2 of 5 turns within 2%; relaxed in every turn, 1.7-2.6%, and its F-score 0.988-0.996); not for
+    # 1 of 5 turns within 2%; relaxed in every turn, 1.7-2.6%, 2 of 5 within 2%, and its F-score
+    # 0.988-0.996); not for
     # the area of bodies the map leaves out, which no relaxation covers (Suzanne's eyes)
     if share - sm.left_out_area_share > MAX_UNCOVERED:
         q2, placed2, relax = relax_density(q, placed, lattice.faces, place, density, ~keep,
