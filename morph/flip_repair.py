@@ -258,7 +258,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     return cands, placed, score
 
 
-def _corner_cosines(pos, sface, source_normals) -> np.ndarray:
+def corner_cosines(pos, sface, source_normals) -> np.ndarray:
     """Cosines ``(..., 3)`` of the normals of triangles given by their corners' positions
     ``pos (..., 3, 3)`` with the normals of the source faces ``sface (..., 3)`` their corners lie on."""
     return np.einsum("...d,...jd->...j", _normals(pos), source_normals[sface])
@@ -266,9 +266,9 @@ def _corner_cosines(pos, sface, source_normals) -> np.ndarray:
 
 def _alignment(pos, sface, source_normals) -> np.ndarray:
     """Cosine ``(...)`` of triangles with the nearest of their corners' source face normals
-    (:func:`_corner_cosines`; flat normals, and the best of the three: a triangle across a sharp crease,
+    (:func:`corner_cosines`; flat normals, and the best of the three: a triangle across a sharp crease,
     whose corners lie on both sides, is not counted as turned away)."""
-    return _corner_cosines(pos, sface, source_normals).max(axis=-1)
+    return corner_cosines(pos, sface, source_normals).max(axis=-1)
 
 
 def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings):
@@ -281,7 +281,7 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
         verts, q, pos, sface, sbary, faces, incidence, adj, place, ALIGN_RINGS, ALIGN_DIRECTIONS)
     nv, nc = move.shape
     fold, least = _fold_and_angle(t3, ts)
-    face_cos = _corner_cosines(t3, cf, source_normals)
+    face_cos = corner_cosines(t3, cf, source_normals)
     risk = face_cos.min(axis=-1) < 0
     thin = least < MIN_ANGLE_DEG
     # % of the diagonal

@@ -98,9 +98,10 @@ class SourceMesh:
         return n / np.where(length > 0, length, 1.0)
 
     @cached_property
-    def _pseudo_normal_parts(self) -> tuple[np.ndarray, np.ndarray]:
-        """For :meth:`normals_at`: the face across the edge opposite each corner on the welded mesh
-        ``(m, 3)`` (-1 where not exactly one), and the welded vertices' angle-weighted normals."""
+    def _pseudo_normal_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For :meth:`normals_at`, computed once: the face normals, the face across the edge opposite
+        each corner on the welded mesh ``(m, 3)`` (-1 where not exactly one), and the welded vertices'
+        angle-weighted normals."""
         from .spherical import face_across
 
         wv, wf = self.welded
@@ -112,7 +113,7 @@ class SourceMesh:
             cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
             np.add.at(vn, wf[:, k], np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * fn)
         vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
-        return face_across(wf), vn
+        return fn, face_across(wf), vn
 
     def normals_at(self, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
         """The surface's normal ``(k, 3)`` at points given by ``face (k,)`` and barycentrics ``(k, 3)``:
@@ -123,15 +124,15 @@ class SourceMesh:
         point, so this does not depend on which face a closest-point query names."""
         face = np.asarray(face, dtype=np.int64)
         bary = np.asarray(bary)
-        across, vn = self._pseudo_normal_parts
-        out = self.face_normals()[face]
+        fn, across, vn = self._pseudo_normal_parts
+        out = fn[face]
         zero = bary == 0
         count = zero.sum(axis=1)
         edge = np.flatnonzero(count == 1)
         if len(edge):
             other = across[face[edge], np.argmax(zero[edge], axis=1)]
             ok = other >= 0
-            mean = out[edge[ok]] + self.face_normals()[other[ok]]
+            mean = out[edge[ok]] + fn[other[ok]]
             out[edge[ok]] = mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
         corner = np.flatnonzero(count == 2)
         if len(corner):

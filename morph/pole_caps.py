@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .spherical import sphere_flips
+
 #: rings that take all of the correction, and rings over which it then fades out, at 64 rows (in
 #: proportion at others; jack: 6 and 10 left 156 triangles under 2 degrees after the repair, 3 and 12
 #: left 232, 10 and 16 left 44; 16 and 24 folded)
@@ -107,8 +109,6 @@ def even_pole_caps(q: np.ndarray, positions: np.ndarray, rows: int, cols: int, f
     """The directions ``q (n, 3)`` with each pole cap corrected (module doc) where ``accept(trial)``
     (None: always) takes it, given the lattice's placement ``positions``; and per pole
     ``{"apex_deg": the smallest and largest apex angle on the surface before, "applied": bool}``."""
-    from .spherical import sphere_flips
-
     out = q.copy()
     stats = {}
     floor = np.radians(MIN_APEX_DEG)

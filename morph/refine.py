@@ -54,7 +54,7 @@ from .attributes import attributes_at
 from .closest import ClosestPointIndex
 from .errors import MorphInputError
 from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
-from .flip_repair import flipped_faces, repair_flips
+from .flip_repair import MIN_ANGLE_DEG, corner_cosines, flipped_faces, repair_flips
 from .creases import CreaseArcs
 from .hole_plugs import HolePlugs
 from .pole_caps import even_pole_caps
@@ -352,12 +352,11 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
 
 def _cap_score(placed: tuple, faces: np.ndarray, mesh) -> tuple[int, int]:
     """What a pole cap's correction may not make worse and must make better: the lattice triangles
-    facing away from one of their corners' source faces, and those with an angle under 2 degrees."""
+    facing away from one of their corners' source faces (the flip repair's risk test), and those with
+    an angle under its ``MIN_ANGLE_DEG``."""
     pos, sface = placed[0], placed[1]
-    t = pos[faces]
-    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    away = (np.einsum("kd,kjd->kj", n, mesh.face_normals()[sface[faces]]) < 0).any(axis=1)
-    return int(away.sum()), int((triangle_angles(pos, faces).min(axis=1) < 2.0).sum())
+    away = (corner_cosines(pos[faces], sface[faces], mesh.face_normals()) < 0).any(axis=1)
+    return int(away.sum()), int((triangle_angles(pos, faces).min(axis=1) < MIN_ANGLE_DEG).sum())
 
 
 #: where the flip repair leaves flipped triangles, the lattice is relaxed within this many grid rings of

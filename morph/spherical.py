@@ -275,6 +275,7 @@ def density_spread(s: np.ndarray, f: np.ndarray, weight: np.ndarray) -> float:
 #: the equalisation stops once four iterations improved the density spread by less than this share
 STALL = 0.03
 
+
 def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: int = 30,
                      stages: int = 5, tol: float = 0.25) -> tuple[np.ndarray, dict]:
     """Module doc, step 3. Each iteration solves the Poisson problem ``Laplace psi = phi - mean(phi)``
