@@ -122,7 +122,7 @@ class ClosestPointIndex:
             owner.append(np.repeat(ids, len(b)))
         self.owner = np.concatenate(owner)
         self.radius = float((radius / level).max())
-        self.tree = cKDTree(np.concatenate(sites))
+        self.tree = cKDTree(np.concatenate(sites), balanced_tree=False, compact_nodes=False)   # (built faster, queried as fast)
 
     def query(self, queries: np.ndarray, k: int = 16, exact: bool = True) -> Closest:
         """Closest points of ``queries (q, 3)``. ``exact=False``: the best of the ``k`` triangles of the
@@ -140,19 +140,22 @@ class ClosestPointIndex:
             cd, ci = self.tree.query(queries[todo], k=kk)
             cd = cd.reshape(len(todo), kk)
             cand = self.owner[ci.reshape(len(todo), kk)]
-            q = np.repeat(queries[todo], kk, axis=0)
-            t = np.take(self.tri, cand.ravel(), axis=0)
-            pt, b = point_triangle(q, t[:, 0], t[:, 1], t[:, 2])
-            d = row_norm(pt - q).reshape(len(todo), kk)
+            # each (query, triangle) pair once: the sites of a split triangle name it several times
+            key = np.arange(len(todo))[:, None] * len(self.faces) + cand
+            key, first, back = np.unique(key.ravel(), return_index=True, return_inverse=True)
+            q = queries[todo][first // kk]
+            t = np.take(self.tri, cand.ravel()[first], axis=0)
+            pt_u, b_u = point_triangle(q, t[:, 0], t[:, 1], t[:, 2])
+            d = row_norm(pt_u - q)[back].reshape(len(todo), kk)
             j = np.argmin(d, axis=1)
             rows = np.arange(len(todo))
-            sel = rows * kk + j
+            sel = back[rows * kk + j]
             better = d[rows, j] < dist[todo]
             ii = todo[better]
             dist[ii] = d[rows, j][better]
             face[ii] = cand[rows, j][better]
-            point[ii] = pt[sel][better]
-            bary[ii] = b[sel][better]
+            point[ii] = pt_u[sel][better]
+            bary[ii] = b_u[sel][better]
             if kk >= n_sites or not exact:
                 break
             # proven when the k-th site is farther than best distance + site radius

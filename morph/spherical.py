@@ -415,7 +415,7 @@ def centre_tree(s: np.ndarray, f: np.ndarray):
     """The search tree of the face centres of the spherical map ``s`` (for :func:`locate`)."""
     from scipy.spatial import cKDTree
 
-    return cKDTree(normalise(s[f].mean(axis=1)))
+    return cKDTree(normalise(s[f].mean(axis=1)), balanced_tree=False, compact_nodes=False)
 
 
 def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=None):
@@ -428,6 +428,13 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=N
     face = np.full(q, -1, dtype=np.int64)
     bary = np.zeros((q, 3))
     todo = np.arange(q)
+    # most queries lie in the face of the nearest centre: that face alone first (the first candidate
+    # of the k nearest, so the answer is the same)
+    _, near = tree.query(queries, k=1)
+    near = np.atleast_1d(near)
+    fc, bc, ok = _in_triangles(s, f, queries, near[:, None])
+    face[ok], bary[ok] = fc[ok], bc[ok]
+    todo = todo[~ok]
     for kk in (k, 0, 64, len(f)):
         if not len(todo):
             break
