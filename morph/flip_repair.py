@@ -184,7 +184,11 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     cands = np.stack(cands, axis=1) if given is None else np.concatenate([q[verts][:, None], given], axis=1)  # (v, c, 3)
     cands /= np.linalg.norm(cands, axis=2, keepdims=True)
     nv, nc = cands.shape[:2]
-    cpos, cface, cbary = place(cands.reshape(-1, 3))
+    # (the first candidate is no move: where the corner is placed now)
+    cpos, cface, cbary = place(cands[:, 1:].reshape(-1, 3))
+    cpos = np.concatenate([pos[verts][:, None], cpos.reshape(nv, nc - 1, 3)], axis=1).reshape(-1, 3)
+    cface = np.concatenate([sface[verts][:, None], cface.reshape(nv, nc - 1)], axis=1).ravel()
+    cbary = np.concatenate([sbary[verts][:, None], cbary.reshape(nv, nc - 1, 3)], axis=1).reshape(-1, 3)
     # every (corner, incident triangle) pair, with the corner moved to each candidate
     sub = incidence[verts]
     slot = np.repeat(np.arange(nv), np.diff(sub.indptr))              # (pairs,)

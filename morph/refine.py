@@ -278,13 +278,16 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         placed = place(q)
         return pull, uncovered_share(mesh, lattice.replace(positions=placed[0])), q, placed
 
-    best = layout(0.0)
-    base = best[1]
-    # a layout pull must not push a map that covers well enough past the envelope check
-    limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
-    for pull in sorted(LAYOUT_PULLS, reverse=True):    # the strongest that passes: the first from the top
-        tried = layout(pull)
-        if tried[1] <= limit:
+    # (two at a time on two threads, the even rings and the strongest pull first: the same choice as
+    # one after the other; not where a layout casts rays onto a plugging body)
+    best, base, limit = None, None, None
+    for tried in _in_order(layout, [0.0] + sorted(LAYOUT_PULLS, reverse=True), workers=1 if plugs.any else 2):
+        if best is None:
+            best = tried
+            base = best[1]
+            # a layout pull must not push a map that covers well enough past the envelope check
+            limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
+        elif tried[1] <= limit:    # the strongest that passes: the first from the top
             best = tried
             break
     pull, share, q, placed = best
@@ -348,6 +351,25 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                                                "sockets): the lattice follows those bodies there"] if plugs.any else []),
                  "left_out_area_share": sm.left_out_area_share,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
+
+
+def _in_order(fn, args: list, workers: int = 2):
+    """``fn(a)`` for each of ``args``, yielded in order, computed up to ``workers`` at a time on threads
+    (NumPy and SciPy release the GIL in their loops); the one after a stop is computed for nothing."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if workers <= 1:
+        yield from map(fn, args)
+        return
+    pool = ThreadPoolExecutor(workers)
+    try:
+        pending = [pool.submit(fn, a) for a in args[:workers]]
+        for i in range(len(args)):
+            if i + workers < len(args):
+                pending.append(pool.submit(fn, args[i + workers]))
+            yield pending.pop(0).result()
+    finally:    # (a stop does not wait for the one running ahead)
+        pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _cap_score(placed: tuple, faces: np.ndarray, mesh) -> tuple[int, int]:

@@ -364,8 +364,9 @@ def face_across(f: np.ndarray) -> np.ndarray:
     """``(m, 3)``: for each face and corner ``k``, the face across the edge opposite ``k`` (-1 where that
     edge does not have exactly two faces). Cached for the last mesh asked."""
     key = (f.shape, hash(f.tobytes()))
-    if key in _ACROSS_CACHE:
-        return _ACROSS_CACHE[key]
+    hit = _ACROSS_CACHE.get(key)     # (one lookup: safe where threads share the cache)
+    if hit is not None:
+        return hit
     m = len(f)
     a = np.concatenate([f[:, (k + 1) % 3] for k in range(3)])
     b = np.concatenate([f[:, (k + 2) % 3] for k in range(3)])
