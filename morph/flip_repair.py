@@ -303,11 +303,16 @@ def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndar
     ``cface (..., 3)``, a corner on an edge (barycentrics ``cbary (..., 3, 3)``) taking the better of
     the edge's two faces: a point on a crease belongs to both facets."""
     cos = np.einsum("...d,...jd->...j", nrm, source_normals[cface])
+    flat_cos, flat_face = cos.reshape(-1, 3), cface.reshape(-1, 3)
+    flat_nrm, flat_bary = nrm.reshape(-1, 3), cbary.reshape(-1, 3, 3)
     for k in range(3):
-        other = across[cface, (k + 1) % 3]          # the face across the edge opposite corner k
-        on = (cbary[..., k] <= EDGE_BARY) & (other >= 0)
-        if on.any():
-            cos = np.where(on, np.maximum(cos, np.einsum("...d,...jd->...j", nrm, source_normals[np.maximum(other, 0)])), cos)
+        # (only the corners on an edge: few)
+        tri, corner = np.nonzero(flat_bary[:, :, k] <= EDGE_BARY)
+        other = across[flat_face[tri, corner], (k + 1) % 3]          # the face across the edge opposite corner k
+        keep = other >= 0
+        tri, corner, other = tri[keep], corner[keep], other[keep]
+        flat_cos[tri, corner] = np.maximum(flat_cos[tri, corner],
+                                           np.einsum("id,id->i", flat_nrm[tri], source_normals[other]))
     return cos
 
 
@@ -471,13 +476,17 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         near = lambda: creases.near_face[sface[faces]].any(axis=1)   # noqa: E731
         bad = lambda: (aligned < limit) & near()   # noqa: E731
         count = lambda: int(round(1e3 * np.maximum(0.0, -aligned[near()]).sum()))   # noqa: E731
-        snaps = np.zeros((n, CREASE_SNAPS, 3))     # a pass's candidates, projected once for the scorer
+        snaps = np.zeros((n, CREASE_SNAPS, 3))     # a pass's candidates, projected once for the scorer,
+        nearest = np.zeros(n)                      # the angle to the nearest,
+        projected_at = np.full((n, 3), np.nan)     # and where: projected again only once a corner moved
         scorer = partial(_crease_score, snaps=snaps)
 
         def within(verts):     # a crease arc within reach (the move's own measure, :func:`_candidates`)
-            snaps[verts], ang = creases.project(q[verts], sface[verts], CREASE_SNAPS)
+            again = verts[~(projected_at[verts] == q[verts]).all(axis=1)]
+            snaps[again], ang = creases.project(q[again], sface[again], CREASE_SNAPS)
+            nearest[again], projected_at[again] = ang[:, 0], q[again]
             # (the chord of that angle against the spacing: the candidate's move in grid spacings)
-            return verts[2 * np.sin(0.5 * np.minimum(ang[:, 0], np.pi)) <= CREASE_REACH * _grid_spacing(verts, q, adj)]
+            return verts[2 * np.sin(0.5 * np.minimum(nearest[verts], np.pi)) <= CREASE_REACH * _grid_spacing(verts, q, adj)]
     else:
         limit = ALIGN_COS
         bad = lambda: aligned < limit   # noqa: E731
