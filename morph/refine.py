@@ -292,19 +292,23 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             break
     pull, share, q, placed = best
     # the pole fans as even on the surface as on the sphere, where that mends more than it harms
-    current = {"placed": placed, "score": _cap_score(placed, lattice.faces, mesh), "share": share}
+    current = {"q": q, "placed": placed, "score": _cap_score(placed, lattice.faces, mesh), "share": share}
     # (as for the layout pull: no more than LAYOUT_SLACK more uncovered, nor past MAX_UNCOVERED)
     cap_limit = share + LAYOUT_SLACK if share > MAX_UNCOVERED else min(share + LAYOUT_SLACK, MAX_UNCOVERED)
 
     def accept(trial):
-        tried = place(trial)
+        # (only the cap's points are placed again)
+        turned = np.flatnonzero((trial != current["q"]).any(axis=1))
+        tried = tuple(x.copy() for x in current["placed"])
+        for a, b in zip(tried, place(trial[turned])):
+            a[turned] = b
         score = _cap_score(tried, lattice.faces, mesh)
         if score[0] > current["score"][0] or score[1] >= current["score"][1]:
             return False
         tried_share = uncovered_share(mesh, lattice.replace(positions=tried[0]))
         if tried_share > cap_limit:
             return False
-        current.update(placed=tried, score=score, share=tried_share)
+        current.update(q=trial, placed=tried, score=score, share=tried_share)
         return True
     q_caps, caps = even_pole_caps(q, placed[0], lattice.rows, lattice.cols, lattice.faces, accept)
     if any(c["applied"] for c in caps.values()):
