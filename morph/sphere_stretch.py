@@ -105,6 +105,8 @@ class _Stars:
         self.l2 = np.stack([l2[r, k], l2[r, (k + 1) % 3], l2[r, (k + 2) % 3]], axis=1)
         self.w = energy.w[self.faces]
         self.counts = counts
+        # (the owners of :func:`relax_stretch`'s trials: both directions, every step length)
+        self.trial_owner = (self.owner[None] + len(ids) * np.arange(2 * len(STEPS))[:, None]).ravel()
 
     def sums(self, x):
         """Per vertex of the set, the sum of ``x`` (per star face, ``(m,)`` or ``(m, 3)``) over its star."""
@@ -115,12 +117,13 @@ class _Stars:
 
 def _star_energy(x, b, c, bc, l2, w):
     """Energy of star faces with corner 0 at ``x`` and corners 1, 2 at ``b``, ``c`` (``bc = b x c``); inf
-    where the face is folded. Also returns ``(n, det, num)`` for the gradient."""
+    where the face is folded. Also returns ``(n, det, num)`` for the gradient. (``x`` may have leading
+    axes more: several trial positions of every corner at once.)"""
     n = cross(b - x, c - x)
-    det = (x * bc).sum(axis=1)
-    num = (l2[:, 0] * ((b - x) * (c - x)).sum(axis=1) + l2[:, 1] * ((c - b) * (x - b)).sum(axis=1)
-           + l2[:, 2] * ((x - c) * (b - c)).sum(axis=1))
-    q = np.sqrt((n * n).sum(axis=1)) * det
+    det = (x * bc).sum(axis=-1)
+    num = (l2[:, 0] * ((b - x) * (c - x)).sum(axis=-1) + l2[:, 1] * ((c - b) * (x - b)).sum(axis=-1)
+           + l2[:, 2] * ((x - c) * (b - c)).sum(axis=-1))
+    q = np.sqrt((n * n).sum(axis=-1)) * det
     ok = q > 1e-300
     return np.where(ok, w * num / np.where(ok, 2 * q, 1.0) + INVERSE_WEIGHT * num / (8 * w), np.inf), (n, det, num)
 
@@ -151,6 +154,7 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
     order = np.argsort(corner_vertex, kind="stable")
     start = np.searchsorted(corner_vertex[order], np.arange(len(s) + 1))
     stars = [_Stars(ids, f, energy, order, start) for ids in sets if len(ids)]
+    shares = np.asarray(STEPS)
     for _ in range(sweeps):
         for st in stars:
             x0 = s[st.ids]
@@ -165,6 +169,7 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
             reach = st.sums(np.linalg.norm(b - x, axis=1) + np.linalg.norm(c - b, axis=1)
                             + np.linalg.norm(x - c, axis=1)) / (3 * np.maximum(st.counts, 1))
             best_e, best_x = st.sums(e), x0.copy()
+            trials, moving = [], []
             for direction, cap in ((-g, 0.5 * reach), (mean, None)):
                 size = np.linalg.norm(direction, axis=1)
                 unit = direction / np.maximum(size, 1e-300)[:, None]
@@ -174,10 +179,15 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
                 limit = np.full(len(st.ids), np.inf)
                 np.minimum.at(limit, st.owner, fold)
                 longest = np.minimum(size if cap is None else cap, 0.9 * limit)
-                for share in STEPS:
-                    y = normalise(x0 + (share * longest)[:, None] * unit)
-                    ey = st.sums(_star_energy(y[st.owner], b, c, bc, st.l2, st.w)[0])
-                    better = (ey < best_e) & (size > 1e-300)
-                    best_e[better], best_x[better] = ey[better], y[better]
+                y = normalise((x0[None] + (shares[:, None] * longest[None])[..., None] * unit[None]).reshape(-1, 3))
+                trials.append(y.reshape(len(STEPS), -1, 3))
+                moving.append(size > 1e-300)
+            # the energies of both directions' steps at once, then taken in order (the lowest wins)
+            ys = np.concatenate(trials)
+            eys = np.bincount(st.trial_owner, weights=_star_energy(ys[:, st.owner], b, c, bc, st.l2, st.w)[0].ravel(),
+                              minlength=ys.shape[0] * ys.shape[1]).reshape(ys.shape[:2])
+            for k, (y, ey) in enumerate(zip(ys, eys)):
+                better = (ey < best_e) & moving[k // len(STEPS)]
+                best_e[better], best_x[better] = ey[better], y[better]
             s[st.ids] = best_x
     return s
