@@ -233,7 +233,11 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     # only triangles flipped now or not clearly with the source faces their corners lie on are tested
     cos = np.einsum("kd,kjd->kj", nrm, source_normals[cf.reshape(-1, 3)]).min(axis=1)
     flip = np.zeros(len(nrm), dtype=bool)
-    sus = np.flatnonzero((cos < SUSPECT_COS) | np.broadcast_to(flipped[tri_index], (nc, len(tri_index))).ravel())
+    per = lambda x: _per(slot, nv, x)   # noqa: E731
+    # not those of candidates that fold the grid on the sphere (scored inf whatever they are)
+    folds = (per(fold) > 0).T                        # (c, v)
+    sus = np.flatnonzero(((cos < SUSPECT_COS) | np.broadcast_to(flipped[tri_index], (nc, len(tri_index))).ravel())
+                         & ~folds[:, slot].ravel())
     if len(sus):
         # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
         cc = closest.query(t3.reshape(-1, 3, 3)[sus].mean(axis=1), k=6, exact=False)
@@ -254,10 +258,9 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     flip = flip.reshape(nc, -1)
     thin = least < MIN_ANGLE_DEG
     deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
-    per = lambda x: _per(slot, nv, x)   # noqa: E731
     # rounded, so that a rotated copy of the source takes the same choices; a degenerate triangle (the
     # report's angle rule) weighs as much as a flipped one, so no move trades one for the other
-    score = np.where(per(fold) > 0, np.inf, 1e4 * (per(flip) + per(least < DEGENERATE_DEG)) + 1e2 * per(thin)
+    score = np.where(folds.T, np.inf, 1e4 * (per(flip) + per(least < DEGENERATE_DEG)) + 1e2 * per(thin)
                      + np.round(DEFICIT_WEIGHT * per(deficit) + move, 6))
     return cands, placed, score
 
