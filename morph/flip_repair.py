@@ -167,7 +167,8 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     placement, each corner's move in grid spacings ``(v, c)``, and their incident triangles with the
     corner moved to each candidate: ``slot (pairs,)`` (which corner), the triangles ``tri (pairs, 3)``,
     and per candidate ``(c, pairs, 3, ...)`` the corners' positions, directions, source faces and
-    barycentrics."""
+    barycentrics; last, whether each candidate triangle folds the grid on the sphere ``(c, pairs)``
+    (a candidate with one that does is not placed: it keeps the corner's placement)."""
     nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
     spacing = _grid_spacing(verts, q, adj)
     # the tangent frame from the grid (toward the first neighbour): turns with the source
@@ -184,11 +185,6 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     cands = np.stack(cands, axis=1) if given is None else np.concatenate([q[verts][:, None], given], axis=1)  # (v, c, 3)
     cands /= np.linalg.norm(cands, axis=2, keepdims=True)
     nv, nc = cands.shape[:2]
-    # (the first candidate is no move: where the corner is placed now)
-    cpos, cface, cbary = place(cands[:, 1:].reshape(-1, 3))
-    cpos = np.concatenate([pos[verts][:, None], cpos.reshape(nv, nc - 1, 3)], axis=1).reshape(-1, 3)
-    cface = np.concatenate([sface[verts][:, None], cface.reshape(nv, nc - 1)], axis=1).ravel()
-    cbary = np.concatenate([sbary[verts][:, None], cbary.reshape(nv, nc - 1, 3)], axis=1).reshape(-1, 3)
     # every (corner, incident triangle) pair, with the corner moved to each candidate
     sub = incidence[verts]
     slot = np.repeat(np.arange(nv), np.diff(sub.indptr))              # (pairs,)
@@ -200,18 +196,28 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
         out[:, rows, cols] = np.swapaxes(candidate.reshape((nv, nc) + current.shape[1:])[slot[rows]], 0, 1)
         return out
 
+    ts = moved(q, cands)
+    fold = sphere_flips(ts.reshape(-1, 3), np.arange(ts.size // 3).reshape(-1, 3)).reshape(nc, -1)
+    # only the candidates that move and fold no triangle on the sphere are placed (the others keep the
+    # corner's placement: no move, or a candidate that scores inf whatever it is)
+    go = ~(_per(slot, nv, fold) > 0)
+    go[:, 0] = False
+    cpos = np.repeat(pos[verts][:, None], nc, axis=1)
+    cface = np.repeat(sface[verts][:, None], nc, axis=1)
+    cbary = np.repeat(sbary[verts][:, None], nc, axis=1)
+    if go.any():
+        cpos[go], cface[go], cbary[go] = place(cands[go])
+    cface, cbary = cface.ravel(), cbary.reshape(-1, 3)
     move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]
-    return (cands, (cpos.reshape(nv, nc, 3), cface, cbary), move, slot, sub.indices,
-            moved(pos, cpos), moved(q, cands), moved(sface, cface), moved(sbary, cbary))
+    return (cands, (cpos, cface, cbary), move, slot, sub.indices,
+            moved(pos, cpos.reshape(-1, 3)), ts, moved(sface, cface), moved(sbary, cbary), fold)
 
 
-def _fold_and_angle(t3: np.ndarray, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per candidate triangle ``(c, pairs)``: whether it folds the grid on the sphere (directions ``ts``)
-    and its minimum angle in degrees (positions ``t3``)."""
+def _least_angle(t3: np.ndarray) -> np.ndarray:
+    """Per candidate triangle ``(c, pairs)``: its minimum angle in degrees (positions ``t3``)."""
     nc = len(t3)
     corners = np.arange(t3.size // 3).reshape(-1, 3)       # the candidate triangles, flat
-    fold = sphere_flips(ts.reshape(-1, 3), corners).reshape(nc, -1)
-    return fold, triangle_angles(t3.reshape(-1, 3), corners).min(axis=1).reshape(nc, -1)
+    return triangle_angles(t3.reshape(-1, 3), corners).min(axis=1).reshape(nc, -1)
 
 
 def _per(slot, nv, x):
@@ -225,10 +231,10 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
     (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""
     source_normals, smooth_normals, smooth_faces, across = normals[:4]
-    cands, placed, move, slot, tri_index, t3, ts, cf, _ = _candidates(
+    cands, placed, move, slot, tri_index, t3, ts, cf, _, fold = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, rings)
     nv, nc = move.shape
-    fold, least = _fold_and_angle(t3, ts)
+    least = _least_angle(t3)
     nrm = _normals(t3).reshape(-1, 3)
     # only triangles flipped now or not clearly with the source faces their corners lie on are tested
     cos = np.einsum("kd,kjd->kj", nrm, source_normals[cf.reshape(-1, 3)]).min(axis=1)
@@ -284,10 +290,10 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     shortfall is against ``ALIGN_COS`` (:func:`_alignment`); its sag is its centre's distance from the
     nearest of its corners' source planes."""
     source_normals, _, _, _, plane_points, pct = normals
-    cands, placed, move, slot, _, t3, ts, cf, _ = _candidates(
+    cands, placed, move, slot, _, t3, ts, cf, _, fold = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, ALIGN_RINGS, ALIGN_DIRECTIONS)
     nv, nc = move.shape
-    fold, least = _fold_and_angle(t3, ts)
+    least = _least_angle(t3)
     face_cos = corner_cosines(t3, cf, source_normals)
     risk = face_cos.min(axis=-1) < 0
     thin = least < MIN_ANGLE_DEG
@@ -331,10 +337,10 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
     the nearest points of the crease arcs around each corner (:meth:`morph.creases.CreaseArcs.project`),
     within ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`."""
     source_normals, _, _, across = normals[:4]
-    cands, placed, move, slot, _, t3, ts, cf, cb = _candidates(
+    cands, placed, move, slot, _, t3, ts, cf, cb, fold = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps[verts])
     nv, nc = move.shape
-    fold, least = _fold_and_angle(t3, ts)
+    least = _least_angle(t3)
     best = _corner_cosines_either(_normals(t3), cf, cb, source_normals, across)
     risk = best.min(axis=-1) < 0
     thin = least < MIN_ANGLE_DEG
