@@ -32,6 +32,7 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import MorphInputError
+from .spherical import scatter_sum
 
 MIN_ROWS, MAX_ROWS = 2, 4096
 MIN_COLS, MAX_COLS = 3, 8192
@@ -250,9 +251,7 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals ``(n, 3)`` of a triangle mesh."""
     tri = points[faces]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    n = np.zeros_like(points)
-    for k in range(3):
-        np.add.at(n, faces[:, k], fn)
+    n = scatter_sum(faces.T.ravel(), np.tile(fn, (3, 1)), len(points))    # (corner 0 of every face first, ...)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return n / np.where(length > 0, length, 1.0)
 

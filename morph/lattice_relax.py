@@ -23,7 +23,7 @@ import numpy as np
 
 from .report import triangle_angles
 from .lattice import face_incidence
-from .spherical import adjacency, face_areas, normalise, sphere_flips
+from .spherical import adjacency, face_areas, normalise, scatter_sum, sphere_flips
 
 
 #: share of the way toward a triangle's centre per unit of log excess
@@ -66,11 +66,12 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
             break
         mean_at = np.bincount(faces.ravel(), weights=np.repeat(excess, 3), minlength=n) / np.maximum(deg, 1)
         centre = normalise(q[faces].mean(axis=1))
-        move = np.zeros((n, 3))
+        pull = []
         for k in range(3):
             v = faces[:, k]
             w = np.clip(excess - mean_at[v], -MAX_EXCESS, MAX_EXCESS)
-            np.add.at(move, v, w[:, None] * (centre - q[v]))
+            pull.append(w[:, None] * (centre - q[v]))
+        move = scatter_sum(faces.T.ravel(), np.concatenate(pull), n)     # (corner 0 of every face first, ...)
         move *= (STEP / np.maximum(deg, 1))[:, None]
         for _ in range(MOVE_SMOOTHING):
             move[~movable] = 0

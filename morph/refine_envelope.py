@@ -45,6 +45,7 @@ import numpy as np
 from .attributes import attributes_at
 from .closest import ClosestPointIndex, sample_surface
 from .lattice import STATUS_REFINED, Lattice, lattice_edges, lattice_faces, lattice_graph, vertex_normals
+from .spherical import scatter_sum
 
 #: stiffness schedule of the membrane term (relative to the data weight), two solves each
 SCHEDULE = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)
@@ -71,9 +72,7 @@ def _first_compatible(cand_normals: np.ndarray, normals: np.ndarray) -> np.ndarr
 
 def _neighbour_mean(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Mean of each point's neighbours on the lattice graph ``(n, 3)``."""
-    acc = np.zeros_like(points)
-    np.add.at(acc, edges[:, 0], points[edges[:, 1]])
-    np.add.at(acc, edges[:, 1], points[edges[:, 0]])
+    acc = scatter_sum(edges.T.ravel(), np.concatenate([points[edges[:, 1]], points[edges[:, 0]]]), len(points))
     deg = np.bincount(edges.ravel(), minlength=len(points))[:, None]
     return acc / np.maximum(deg, 1)
 
@@ -152,8 +151,7 @@ def refine_envelope(mesh, lattice: Lattice, settings, closest: ClosestPointIndex
         has = first >= 0
         owner = cand[np.flatnonzero(has), first[has]]
         w = weight[has]
-        acc = np.zeros((n, 3))
-        np.add.at(acc, owner, pts[has] * w[:, None])
+        acc = scatter_sum(owner, pts[has] * w[:, None], n)
         mass = np.bincount(owner, weights=w, minlength=n)
         centroid = acc / np.maximum(mass, 1e-300)[:, None]
         # only the normal part of the pull: it reaches into gaps; a tangential pull would push the crowded

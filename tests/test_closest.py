@@ -1,4 +1,5 @@
-"""The exact closest-point index and the point location on a spherical map, against brute force."""
+"""The exact closest-point index, the point location on a spherical map and the scatter sum, against
+brute force and NumPy."""
 
 import numpy as np
 import trimesh
@@ -52,3 +53,17 @@ def test_locate_finds_the_face_that_contains_each_direction():
     # the barycentric point lies on the ray of the direction (central projection)
     p = np.einsum("ij,ijk->ik", bary, s[f[face]])
     np.testing.assert_allclose(normalise(p), q, atol=1e-9)
+
+
+def test_scatter_sum_is_add_at_bit_for_bit():
+    from morph.spherical import scatter_sum
+
+    rng = np.random.default_rng(5)
+    index = rng.integers(0, 50, size=3000)
+    values = rng.normal(size=(3000, 3)) * 10.0 ** rng.integers(-8, 8, size=(3000, 1))
+    want = np.zeros((50, 3))
+    np.add.at(want, index, values)
+    assert np.array_equal(scatter_sum(index, values, 50), want)
+    want1 = np.zeros(50)
+    np.add.at(want1, index, values[:, 0])
+    assert np.array_equal(scatter_sum(index, values[:, 0], 50), want1)
