@@ -17,7 +17,8 @@ shrunk in proportion to what they have over it (the least change that does it). 
 :func:`cap_extent`). A pole whose fan
 folds on the surface, whose correction would fold the grid on the sphere, or that ``accept`` refuses
 (:func:`morph.refine.refine_spherical`: no more triangles facing away from their corners' faces, fewer
-under 2 degrees, no more uncovered than a layout pull may leave) is left as it was. The jack's
+under 2 degrees, no more uncovered than a layout pull may leave) at the whole correction, nor at half or
+a quarter of it (``STRENGTHS``), is left as it was. The jack's
 triangles under 2 degrees after the flip repair: 196 -> 63 (share at least 2 degrees 0.988 -> 0.996);
 the Vase's flipped: 0 in 4 of 5 turns of its frame (was 1 of 5, ``benchmarks/bench_refine_spread.py``).
 """
@@ -48,6 +49,10 @@ def cap_extent(rows: int) -> tuple[int, int]:
 #: the fan's apex angles on the surface are lifted to at least this (the unfitted lattice's 2.8 degrees
 #: less what the surface's tilt within a fan triangle takes)
 MIN_APEX_DEG = 2.4
+#: shares of the correction tried, in order, until ``accept`` takes one (Triceratops' north fan, apex
+#: angles 0.15-13 degrees on the surface: the whole correction left 4.5% more of the area uncovered, a
+#: quarter of it was taken; its flipped triangles 1 -> 0, and 0 in all 5 turns of its frame instead of 4)
+STRENGTHS = (1.0, 0.5, 0.25)
 
 
 def _tangent(p: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +113,8 @@ def even_pole_caps(q: np.ndarray, positions: np.ndarray, rows: int, cols: int, f
                    accept=None) -> tuple[np.ndarray, dict]:
     """The directions ``q (n, 3)`` with each pole cap corrected (module doc) where ``accept(trial)``
     (None: always) takes it, given the lattice's placement ``positions``; and per pole
-    ``{"apex_deg": the smallest and largest apex angle on the surface before, "applied": bool}``."""
+    ``{"apex_deg": the smallest and largest apex angle on the surface before, "applied": the share of the
+    correction made (``STRENGTHS``; 0 where none)}``."""
     out = q.copy()
     stats = {}
     floor = np.radians(MIN_APEX_DEG)
@@ -123,7 +129,7 @@ def even_pole_caps(q: np.ndarray, positions: np.ndarray, rows: int, cols: int, f
         sphere_az = sign * raw
         surf_az = surface_azimuths(positions, pole, rings[0])
         apex = np.diff(np.r_[surf_az, surf_az[0] + 2 * np.pi])
-        stats[name] = {"apex_deg": [float(np.degrees(apex.min())), float(np.degrees(apex.max()))], "applied": False}
+        stats[name] = {"apex_deg": [float(np.degrees(apex.min())), float(np.degrees(apex.max()))], "applied": 0.0}
         if (apex <= 0).any() or (np.degrees(apex) >= MIN_APEX_DEG).all():
             continue   # the fan folds on the surface, or is even enough: left as it is
         # the sphere azimuths whose surface azimuths give those apex angles (the measured map, inverted
@@ -131,13 +137,15 @@ def even_pole_caps(q: np.ndarray, positions: np.ndarray, rows: int, cols: int, f
         target = surf_az[0] + np.r_[0.0, np.cumsum(even_apex_angles(apex, floor)[:-1])]
         wanted = np.interp(target, np.r_[surf_az, surf_az[0] + 2 * np.pi], np.r_[sphere_az, sphere_az[0] + 2 * np.pi])
         turn = sign * (wanted - sphere_az)
-        trial = out.copy()
-        for k, ids in enumerate(rings):
-            w = float(np.clip(1.0 - (k - full + 1) / (fade + 1), 0.0, 1.0))
-            c = _log(q[ids], p, e1, e2)
-            r, az = np.linalg.norm(c, axis=1), np.arctan2(c[:, 1], c[:, 0]) + w * turn
-            trial[ids] = _exp(np.stack([r * np.cos(az), r * np.sin(az)], axis=1), p, e1, e2)
-        if not sphere_flips(trial, faces).any() and (accept is None or accept(trial)):
-            out = trial
-            stats[name]["applied"] = True
+        for strength in STRENGTHS:
+            trial = out.copy()
+            for k, ids in enumerate(rings):
+                w = strength * float(np.clip(1.0 - (k - full + 1) / (fade + 1), 0.0, 1.0))
+                c = _log(q[ids], p, e1, e2)
+                r, az = np.linalg.norm(c, axis=1), np.arctan2(c[:, 1], c[:, 0]) + w * turn
+                trial[ids] = _exp(np.stack([r * np.cos(az), r * np.sin(az)], axis=1), p, e1, e2)
+            if not sphere_flips(trial, faces).any() and (accept is None or accept(trial)):
+                out = trial
+                stats[name]["applied"] = strength
+                break
     return out, stats

@@ -15,7 +15,8 @@ lattice through a **map from the sphere onto the source** whenever the source al
   the lattice frame by the rotation that best matches the stage-1 ray hits (Kabsch), so the paper's
   layout is kept: ring ``r`` near the heights the paper's slices give it, column 0 toward the frame's
   ``x``; near each pole the columns are turned on the sphere so that the pole's fan is as even on the
-  surface as on the sphere, where that mends more than it harms (:mod:`morph.pole_caps`). Each lattice
+  surface as on the sphere (all the way, or half or a quarter of it), where that mends more than it
+  harms (:mod:`morph.pole_caps`). Each lattice
   point's direction on the unit sphere is then looked up in the map: its source triangle and
   barycentrics give its position (exactly on the source) and its attributes by the fit's rules. Because the lattice's own grid cannot fold on the sphere and the map is one-to-one, lattice
   points keep their order on the surface; the inside of a vase, the hollow under a cap and a waist are

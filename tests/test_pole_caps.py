@@ -44,6 +44,33 @@ def test_a_stretched_pole_fan_gets_even_apex_angles_again():
     assert thin(q2) < thin(q), (thin(q2), thin(q))
 
 
+def test_a_refused_correction_is_tried_at_half_and_a_quarter():
+    """Where ``accept`` refuses the whole correction, half of it is tried, then a quarter: the north fan
+    here takes the half (its apex angles end between the uncorrected and the fully corrected ones), the
+    south one none (every trial refused: left exactly as it was)."""
+    rows, cols = 64, 128
+    faces = lattice_faces(rows, cols)
+    stretch = np.diag([4.0, 1.0, 1.0])
+    q = unit_points(rows, cols)
+    n = rows * cols
+    north, south = np.arange(cols), (rows - 1) * cols + np.arange(cols)
+    tried = []
+
+    def accept(trial):
+        moved = np.flatnonzero((trial != q).any(axis=1))
+        north_side = moved.max() < n // 2
+        tried.append("north" if north_side else "south")
+        return north_side and tried.count("north") == 2     # the north's second trial only
+
+    full, _ = even_pole_caps(q, q @ stretch, rows, cols, faces)
+    half, stats = even_pole_caps(q, q @ stretch, rows, cols, faces, accept)
+    assert stats["north"]["applied"] == 0.5 and stats["south"]["applied"] == 0.0, stats
+    assert tried == ["north", "north", "south", "south", "south"], tried
+    assert np.array_equal(half[south], q[south]) and np.array_equal(half[n // 2:], q[n // 2:])
+    least = lambda qq: _apex_deg(qq @ stretch, n, north).min()   # noqa: E731
+    assert least(q) < least(half) < least(full), (least(q), least(half), least(full))
+
+
 def test_an_even_fan_is_left_as_it_is():
     """On the identity map (the unfitted lattice) the fans are even already: nothing moves."""
     rows, cols = 16, 32
