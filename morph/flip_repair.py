@@ -109,6 +109,8 @@ CREASE_WEIGHT = 30.0
 EDGE_BARY = 1e-9
 #: corners scored at once (bounds the memory of the closest-point queries)
 CHUNK = 256
+#: the candidates of the lowest bounds the flip test is made for first (:func:`_score`)
+TESTED_FIRST = 4
 
 
 def _normals(t: np.ndarray) -> np.ndarray:
@@ -242,9 +244,13 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     # not those of candidates that fold the grid on the sphere (scored inf whatever they are)
     folds = (per(fold) > 0).T                        # (c, v)
-    sus = np.flatnonzero(((cos < SUSPECT_COS) | np.broadcast_to(flipped[tri_index], (nc, len(tri_index))).ravel())
-                         & ~folds[:, slot].ravel())
-    if len(sus):
+    suspect = (((cos < SUSPECT_COS) | np.broadcast_to(flipped[tri_index], (nc, len(tri_index))).ravel())
+               & ~folds[:, slot].ravel())
+
+    def test(sus):
+        """The closest-point flip test of the triangles ``sus`` (flat indices): ``flip`` and ``cos`` there."""
+        if not len(sus):
+            return
         # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
         cc = closest.query(t3.reshape(-1, 3, 3)[sus].mean(axis=1), k=6, exact=False)
         # the strict test of the module doc
@@ -261,13 +267,33 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
         cos[sus] = np.minimum(
             np.einsum("ij,ij->i", ns, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
             np.einsum("ij,ij->i", ns, source_normals[face]))
-    flip = flip.reshape(nc, -1)
+
     thin = least < MIN_ANGLE_DEG
-    deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
-    # rounded, so that a rotated copy of the source takes the same choices; a degenerate triangle (the
-    # report's angle rule) weighs as much as a flipped one, so no move trades one for the other
-    score = np.where(folds.T, np.inf, 1e4 * (per(flip) + per(least < DEGENERATE_DEG)) + 1e2 * per(thin)
-                     + np.round(DEFICIT_WEIGHT * per(deficit) + move, 6))
+    degenerate, thin_count = per(least < DEGENERATE_DEG), per(thin)
+
+    def scores():
+        # rounded, so that a rotated copy of the source takes the same choices; a degenerate triangle (the
+        # report's angle rule) weighs as much as a flipped one, so no move trades one for the other
+        deficit = np.maximum(0.0, DEFICIT_COS - cos).reshape(nc, -1)
+        return np.where(folds.T, np.inf, 1e4 * (per(flip.reshape(nc, -1)) + degenerate) + 1e2 * thin_count
+                        + np.round(DEFICIT_WEIGHT * per(deficit) + move, 6))
+
+    # branch and bound: a candidate scores at least its score with no triangle flipped and no shortfall
+    # (``bound``), so the test is made first for no move and the ``TESTED_FIRST`` candidates of the lowest
+    # bounds, then only for the others whose bound is within the best score found: the rest cannot be
+    # the best, and the choices are those of testing every candidate (Male_Casual: 25% fewer tests)
+    bound = np.where(folds.T, np.inf, 1e4 * (0.0 + degenerate) + 1e2 * thin_count + np.round(move, 6))
+    exact = per(suspect.reshape(nc, -1)) == 0                 # (v, c): no test needed
+    tested = np.zeros((nv, nc), dtype=bool)
+    tested[np.arange(nv)[:, None], np.argsort(bound, axis=1, kind="stable")[:, :TESTED_FIRST]] = True
+    tested[:, 0] = True
+    tested &= ~exact
+    test(np.flatnonzero(suspect & tested.T[:, slot].ravel()))
+    score = scores()
+    best = np.where(tested | exact, score, np.inf).min(axis=1)
+    rest = ~(tested | exact) & (bound <= (best + 1e-6 * np.maximum(1.0, np.abs(best)))[:, None])
+    test(np.flatnonzero(suspect & rest.T[:, slot].ravel()))
+    score = np.where(tested | exact | rest, scores(), np.inf)
     return cands, placed, score
 
 
