@@ -369,6 +369,21 @@ def _in_triangles(s, f, queries, cand):
     return cand[r, pick], np.where(ok[:, None], out, clamped), ok
 
 
+def _first_inside(s, f, queries, cand):
+    """:func:`_in_triangles`, bit for bit, trying the candidates one column at a time on the queries
+    no earlier column contains (most are in the first or second: fewer triangles are tested)."""
+    face, bary, ok = _in_triangles(s, f, queries, cand[:, :1])     # (the fallback: the first, clamped)
+    todo = np.flatnonzero(~ok)
+    for j in range(1, cand.shape[1]):
+        if not len(todo):
+            break
+        fc, bc, hit = _in_triangles(s, f, queries[todo], cand[todo, j:j + 1])
+        idx = todo[hit]
+        face[idx], bary[idx], ok[idx] = fc[hit], bc[hit], True
+        todo = todo[~hit]
+    return face, bary, ok
+
+
 _ACROSS_CACHE: dict = {}
 
 
@@ -469,8 +484,9 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=N
             cand = np.broadcast_to(np.arange(len(f)), (len(todo), len(f)))
         chunk = max(1, 250_000 // cand.shape[1])
         got_face, got_bary, inside = [], [], []
+        contains = _first_inside if kk == k else _in_triangles
         for c0 in range(0, len(todo), chunk):
-            fc, bc, ok = _in_triangles(s, f, queries[todo[c0:c0 + chunk]], cand[c0:c0 + chunk])
+            fc, bc, ok = contains(s, f, queries[todo[c0:c0 + chunk]], cand[c0:c0 + chunk])
             got_face.append(fc)
             got_bary.append(bc)
             inside.append(ok)
