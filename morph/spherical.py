@@ -232,18 +232,27 @@ def dilate(adj, mask: np.ndarray, rings: int) -> np.ndarray:
 def untangle(s: np.ndarray, f: np.ndarray, adj, allowed: np.ndarray, passes: int = 30):
     """Unfold the faces of the spherical map ``s`` folded beyond ``allowed`` by moving their corners (and,
     if needed, their neighbours) to their neighbours' mean; ``None`` if some stay folded."""
+    return _untangle(s, f, adj, allowed, passes)[0]
+
+
+def _untangle(s, f, adj, allowed, passes: int = 30, flips=None):
+    """:func:`untangle`, and the folded faces of the map it returns (``sphere_flips``; ``flips``: those
+    of ``s``, where known). After a pass only the faces around the moved corners are tested again."""
     s = s.copy()
+    flips = sphere_flips(s, f) if flips is None else flips.copy()
     for p in range(passes):
-        bad = sphere_flips(s, f) & ~allowed
+        bad = flips & ~allowed
         if not bad.any():
-            return s
+            return s, flips
         mask = np.zeros(len(s), dtype=bool)
         mask[f[bad].ravel()] = True
         if p >= passes // 2:     # stubborn: relax a wider patch
             mask = dilate(adj, mask, 1)   # (the corners of a face are each other's neighbours)
         idx = np.flatnonzero(mask)
         s[idx] = normalise(adj[idx] @ s)
-    return None
+        near = np.flatnonzero(mask[f].any(axis=1))
+        flips[near] = sphere_flips(s, f[near])
+    return None, None
 
 
 def _inversion_step(s, f, vel, n) -> np.ndarray:
@@ -309,6 +318,7 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     w0 = np.log(np.maximum(a0 / a0.sum(), 1e-300))
     adj = adjacency(f, n)
     it, spread, history = 0, np.inf, []
+    folded = None     # (the folded faces of s, where known)
     for it in range(1, iterations + 1):
         t = min(1.0, it / stages)
         w = np.exp(t * w1 + (1 - t) * w0)
@@ -327,11 +337,11 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
         vel = scatter_sum(f.ravel(), np.repeat(g * a[:, None], 3, axis=0), n)
         vel /= np.maximum(3 * m, 1e-300)[:, None]
         vel -= np.einsum("ij,ij->i", vel, s)[:, None] * s          # tangent to the sphere
-        folded_before = sphere_flips(s, f)
+        folded_before = sphere_flips(s, f) if folded is None else folded
         limit = np.minimum(_inversion_step(s, f, vel, n), 1e30)
         step = min(1.0, 0.5 * float(np.percentile(limit, 0.5)))
         for _ in range(10):
-            s_new = untangle(normalise(s + step * vel), f, adj, folded_before)
+            s_new, folded = _untangle(normalise(s + step * vel), f, adj, folded_before)
             if s_new is not None:
                 break
             step *= 0.5
