@@ -168,8 +168,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     mean, rings in the tangent plane; or no move and the directions ``given (v, c - 1, 3)``), their
     placement, each corner's move in grid spacings ``(v, c)``, and their incident triangles with the
     corner moved to each candidate: ``slot (pairs,)`` (which corner), the triangles ``tri (pairs, 3)``,
-    and per candidate ``(c, pairs, 3, ...)`` the corners' positions, directions, source faces and
-    barycentrics; last, whether each candidate triangle folds the grid on the sphere ``(c, pairs)``
+    and per candidate ``(c, pairs, 3, ...)`` the corners' positions, source faces and barycentrics; last, whether each candidate triangle folds the grid on the sphere ``(c, pairs)``
     (a candidate with one that does is not placed: it keeps the corner's placement)."""
     nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
     spacing = _grid_spacing(verts, q, adj)
@@ -212,7 +211,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     cface, cbary = cface.ravel(), cbary.reshape(-1, 3)
     move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]
     return (cands, (cpos, cface, cbary), move, slot, sub.indices,
-            moved(pos, cpos.reshape(-1, 3)), ts, moved(sface, cface), moved(sbary, cbary), fold)
+            moved(pos, cpos.reshape(-1, 3)), moved(sface, cface), moved(sbary, cbary), fold)
 
 
 def _least_angle(t3: np.ndarray) -> np.ndarray:
@@ -233,7 +232,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     """Candidates ``(v, c, 3)`` for the corners ``verts``, their placement and their scores ``(v, c)``
     (module doc); ``normals``: face normals, smooth normals and their faces, the face across each side."""
     source_normals, smooth_normals, smooth_faces, across = normals[:4]
-    cands, placed, move, slot, tri_index, t3, ts, cf, _, fold = _candidates(
+    cands, placed, move, slot, tri_index, t3, cf, _, fold = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, rings)
     nv, nc = move.shape
     least = _least_angle(t3)
@@ -316,7 +315,7 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     shortfall is against ``ALIGN_COS`` (:func:`_alignment`); its sag is its centre's distance from the
     nearest of its corners' source planes."""
     source_normals, _, _, _, plane_points, pct = normals
-    cands, placed, move, slot, _, t3, ts, cf, _, fold = _candidates(
+    cands, placed, move, slot, _, t3, cf, _, fold = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, ALIGN_RINGS, ALIGN_DIRECTIONS)
     nv, nc = move.shape
     least = _least_angle(t3)
@@ -363,7 +362,7 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
     the nearest points of the crease arcs around each corner (:meth:`morph.creases.CreaseArcs.project`),
     within ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`."""
     source_normals, _, _, across = normals[:4]
-    cands, placed, move, slot, _, t3, ts, cf, cb, fold = _candidates(
+    cands, placed, move, slot, _, t3, cf, cb, fold = _candidates(
         verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps[verts])
     nv, nc = move.shape
     least = _least_angle(t3)
