@@ -200,9 +200,9 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
     than ``MAX_CONFORMAL_SPREAD``. A map that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed
     (:mod:`morph.lattice_relax`), kept where that leaves at most ``RELAX_KEEP`` of the share; where
-    ``envelope_share()`` (the envelope refinement's uncovered share, auto only; None: never) is still
-    smaller, the caller keeps the envelope's lattice, so the flip repair is not run
-    (``"flip_repair": None``).
+    ``envelope_share()`` (the envelope refinement's uncovered share, a :class:`_Envelope`, auto only;
+    None: never) is still smaller, the caller keeps the envelope's lattice, so the flip repair's result
+    is not used (``"flip_repair": None``; the envelope runs on a second thread while the repair runs).
     Lattice points on the fan of a hole that a left-out body plugs are moved onto it
     (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None and needed)."""
     t0 = time.perf_counter()
@@ -335,11 +335,14 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         if relax["kept"]:
             q, placed, share = q2, placed2, share2
     # triangles left facing away from the surface across horn tips and creases: move their corners
+    # (where the envelope may cover more, it runs on a second thread meanwhile, and where it does, its
+    # lattice is kept and the repair's is not used)
+    if share > MAX_UNCOVERED and envelope_share is not None:
+        envelope_share.start()
+    arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
+    (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density, arcs)
     if share > MAX_UNCOVERED and envelope_wins(share):    # the envelope's lattice is kept
         (positions, face, bary), mend = (x.copy() for x in placed), None
-    else:
-        arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
-        (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density, arcs)
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
         positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
@@ -507,6 +510,36 @@ def _refine_split(mesh, lattice: Lattice, settings, out: Lattice, stats: dict, e
     return fine, fine_stats
 
 
+class _Envelope:
+    """The envelope refinement of :func:`refine` and its uncovered share, run once where it is needed:
+    ``result()`` waits for ``(lattice, stats)``; calling it gives the share; ``start()`` runs it on a
+    second thread meanwhile (it casts no rays and shares only read-only data)."""
+
+    def __init__(self, mesh, lattice, settings, closest):
+        self.args, self.future, self.pool = (mesh, lattice, settings, closest), None, None
+
+    def _run(self):
+        mesh, lattice, settings, closest = self.args
+        other, other_stats = refine_envelope(mesh, lattice, settings, closest)
+        other_stats["uncovered_check"] = uncovered_share(mesh, other)
+        return other, other_stats
+
+    def start(self):
+        from concurrent.futures import ThreadPoolExecutor
+
+        if self.future is None:
+            self.pool = ThreadPoolExecutor(1)
+            self.future = self.pool.submit(self._run)
+            self.pool.shutdown(wait=False)
+
+    def result(self):
+        self.start()
+        return self.future.result()
+
+    def __call__(self) -> float:
+        return self.result()[1]["uncovered_check"]
+
+
 def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None = None,
            caster=None) -> tuple[Lattice, dict]:
     """Refine ``lattice`` onto ``mesh`` (module doc); returns ``(new lattice, stats dict)``. ``caster``: the
@@ -519,19 +552,11 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     (:mod:`morph.lattice_relax`), and the one covering more is kept.
     """
     method = settings.refine_method
-    envelope = {}
-
-    def envelope_fit():
-        """The envelope refinement and its uncovered share (run once, where it is needed)."""
-        if not envelope:
-            other, other_stats = refine_envelope(mesh, lattice, settings, closest)
-            other_stats["uncovered_check"] = uncovered_share(mesh, other)
-            envelope["fit"] = (other, other_stats)
-        return envelope["fit"]
-
+    envelope = _Envelope(mesh, lattice, settings, closest)
+    envelope_fit = envelope.result
     # the relaxation moves the lattice off the layout shared across models, so it is the last resort:
     # only where the map leaves more than MAX_UNCOVERED uncovered (then the envelope is measured too)
-    envelope_share = None if method == "spherical" else (lambda: envelope_fit()[1]["uncovered_check"])
+    envelope_share = None if method == "spherical" else envelope
     out, stats = None, "refine_method = 'envelope'"
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
