@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from .sphere_stretch import relax_stretch
-from .spherical import normalise, sphere_flips
+from .spherical import cross, normalise, sphere_flips
 
 #: stretch relaxation sweeps after each level (1 or 6 fitted Male_Casual and Triceratops no better than 3,
 #: measured with the map's stretch alone in the energy)
@@ -134,7 +134,12 @@ def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
     a, b = s[third[0]], s[third[1]]
     e1 = a - (a @ p) * p
     e1 /= max(np.linalg.norm(e1), 1e-300)
-    e2 = np.cross(p, e1)
+    e2 = cross(p, e1)
+    # only the faces around ``rm`` change with it: the others are tested once
+    moving = (tri == rm).any(axis=1)
+    if sphere_flips(s, tri[~moving]).any():
+        return None
+    tri = tri[moving]
 
     def angle(x):
         return float(np.arctan2(x @ e2, x @ e1)) % (2 * np.pi)
