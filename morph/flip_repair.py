@@ -170,20 +170,23 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     corner moved to each candidate: ``slot (pairs,)`` (which corner), the triangles ``tri (pairs, 3)``,
     and per candidate ``(c, pairs, 3, ...)`` the corners' positions, source faces and barycentrics; last, whether each candidate triangle folds the grid on the sphere ``(c, pairs)``
     (a candidate with one that does is not placed: it keeps the corner's placement)."""
-    nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
     spacing = _grid_spacing(verts, q, adj)
-    # the tangent frame from the grid (toward the first neighbour): turns with the source
-    first = q[adj.indices[adj.indptr[verts]]] - q[verts]
-    t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
-    t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
-    t2 = cross(q[verts], t1)
-    cands = [q[verts], nb_mean]
-    directions = directions or DIRECTIONS
-    for r in rings:
-        for k in range(directions):
-            a = 2 * np.pi * k / directions
-            cands.append(q[verts] + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
-    cands = np.stack(cands, axis=1) if given is None else np.concatenate([q[verts][:, None], given], axis=1)  # (v, c, 3)
+    if given is None:
+        nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
+        # the tangent frame from the grid (toward the first neighbour): turns with the source
+        first = q[adj.indices[adj.indptr[verts]]] - q[verts]
+        t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
+        t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
+        t2 = cross(q[verts], t1)
+        cands = [q[verts], nb_mean]
+        directions = directions or DIRECTIONS
+        for r in rings:
+            for k in range(directions):
+                a = 2 * np.pi * k / directions
+                cands.append(q[verts] + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
+        cands = np.stack(cands, axis=1)                                  # (v, c, 3)
+    else:
+        cands = np.concatenate([q[verts][:, None], given], axis=1)
     cands /= np.linalg.norm(cands, axis=2, keepdims=True)
     nv, nc = cands.shape[:2]
     # every (corner, incident triangle) pair, with the corner moved to each candidate
