@@ -462,3 +462,37 @@ def test_a_control_mesh_gets_the_spherical_map_through_its_split(assets):
     assert lat.face.max() < len(mesh.faces)
     on = np.einsum("kj,kjd->kd", lat.bary, mesh.vertices[mesh.faces[lat.face]])
     assert np.abs(on - lat.positions).max() < 1e-9 * mesh.diagonal
+
+
+def test_where_the_envelope_covers_more_the_repair_that_ran_beside_it_is_not_used(monkeypatch):
+    """Where the map leaves more than MAX_UNCOVERED uncovered, the envelope refinement is started on a
+    second thread before the flip repair runs; where it then covers more, the map's lattice is the one
+    placed before the repair (no repair stats), and where it does not, the repaired one."""
+    import trimesh
+
+    import morph.refine as refine_module
+
+    mesh = _source(trimesh.creation.icosphere(subdivisions=2))
+    settings = FitSettings(rows=16, cols=32)
+    lattice = fit(mesh, FitSettings(rows=16, cols=32, refine=False)).lattice
+    sm, _ = sphere_mesh(*mesh.welded)
+    monkeypatch.setattr(refine_module, "MAX_UNCOVERED", -1.0)    # every map "leaves too much"
+
+    class Envelope:
+        def __init__(self, share):
+            self.share, self.started = share, False
+
+        def start(self):
+            self.started = True
+
+        def __call__(self):
+            assert self.started      # (started before the repair, so that the two run together)
+            return self.share
+
+    wins, loses = Envelope(-2.0), Envelope(2.0)
+    out_w, stats_w = refine_module.refine_spherical(mesh, lattice, settings, sm, envelope_share=wins)
+    out_l, stats_l = refine_module.refine_spherical(mesh, lattice, settings, sm, envelope_share=loses)
+    assert wins.started and loses.started
+    assert stats_w["flip_repair"] is None
+    assert stats_l["flip_repair"] is not None and stats_l["flip_repair"]["creases"]["moved"] > 0
+    assert not np.array_equal(out_w.positions, out_l.positions)   # the repair moved points, and was dropped
