@@ -46,6 +46,8 @@ def cap_extent(rows: int) -> tuple[int, int]:
         fade = max(0, fade - over)
         full = min(full, rows // 2 - fade)
     return full, fade
+
+
 #: the fan's apex angles on the surface are lifted to at least this (the unfitted lattice's 2.8 degrees
 #: less what the surface's tilt within a fan triangle takes)
 MIN_APEX_DEG = 2.4
@@ -137,12 +139,14 @@ def even_pole_caps(q: np.ndarray, positions: np.ndarray, rows: int, cols: int, f
         target = surf_az[0] + np.r_[0.0, np.cumsum(even_apex_angles(apex, floor)[:-1])]
         wanted = np.interp(target, np.r_[surf_az, surf_az[0] + 2 * np.pi], np.r_[sphere_az, sphere_az[0] + 2 * np.pi])
         turn = sign * (wanted - sphere_az)
+        # each ring's polar coordinates around the pole, and its share of the turn (fading out)
+        logs = [_log(q[ids], p, e1, e2) for ids in rings]
+        polar = [(np.linalg.norm(c, axis=1), np.arctan2(c[:, 1], c[:, 0])) for c in logs]
+        fading = [float(np.clip(1.0 - (k - full + 1) / (fade + 1), 0.0, 1.0)) for k in range(len(rings))]
         for strength in STRENGTHS:
             trial = out.copy()
-            for k, ids in enumerate(rings):
-                w = strength * float(np.clip(1.0 - (k - full + 1) / (fade + 1), 0.0, 1.0))
-                c = _log(q[ids], p, e1, e2)
-                r, az = np.linalg.norm(c, axis=1), np.arctan2(c[:, 1], c[:, 0]) + w * turn
+            for ids, (r, az0), w in zip(rings, polar, fading):
+                az = az0 + strength * w * turn
                 trial[ids] = _exp(np.stack([r * np.cos(az), r * np.sin(az)], axis=1), p, e1, e2)
             if not sphere_flips(trial, faces).any() and (accept is None or accept(trial)):
                 out = trial
