@@ -129,6 +129,13 @@ LAYOUT_PULLS = (0.25, 0.5, 0.75, 1.0)
 LAYOUT_SLACK = 0.005
 
 
+def _slack_limit(share: float) -> float:
+    """The most uncovered share a layout pull or a pole-cap correction may leave, from ``share`` before
+    it: ``LAYOUT_SLACK`` more, and not past ``MAX_UNCOVERED`` where the map was within it (a map that
+    covers well enough is not pushed past the envelope check)."""
+    return share + LAYOUT_SLACK if share > MAX_UNCOVERED else min(share + LAYOUT_SLACK, MAX_UNCOVERED)
+
+
 def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols: int, pull: float) -> np.ndarray:
     """Polar angle ``(rows,)`` of each lattice ring on the map: the median polar angle (in the lattice
     frame) of the ring's stage-1 hits, made increasing and blended with the even spacing by ``pull``.
@@ -281,21 +288,17 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
 
     # (two at a time on two threads, the even rings and the strongest pull first: the same choice as
     # one after the other; not where a layout casts rays onto a plugging body)
-    best, base, limit = None, None, None
+    best, limit = None, None
     for tried in _in_order(layout, [0.0] + sorted(LAYOUT_PULLS, reverse=True), workers=1 if plugs.any else 2):
         if best is None:
-            best = tried
-            base = best[1]
-            # a layout pull must not push a map that covers well enough past the envelope check
-            limit = base + LAYOUT_SLACK if base > MAX_UNCOVERED else min(base + LAYOUT_SLACK, MAX_UNCOVERED)
+            best, limit = tried, _slack_limit(tried[1])
         elif tried[1] <= limit:    # the strongest that passes: the first from the top
             best = tried
             break
     pull, share, q, placed = best
     # the pole fans as even on the surface as on the sphere, where that mends more than it harms
     current = {"q": q, "placed": placed, "score": _cap_score(placed, lattice.faces, mesh), "share": share}
-    # (as for the layout pull: no more than LAYOUT_SLACK more uncovered, nor past MAX_UNCOVERED)
-    cap_limit = share + LAYOUT_SLACK if share > MAX_UNCOVERED else min(share + LAYOUT_SLACK, MAX_UNCOVERED)
+    cap_limit = _slack_limit(share)     # (as for the layout pull)
 
     def accept(trial):
         # (only the cap's points are placed again)
@@ -516,7 +519,7 @@ class _Envelope:
     second thread meanwhile (it casts no rays and shares only read-only data)."""
 
     def __init__(self, mesh, lattice, settings, closest):
-        self.args, self.future, self.pool = (mesh, lattice, settings, closest), None, None
+        self.args, self.future = (mesh, lattice, settings, closest), None
 
     def _run(self):
         mesh, lattice, settings, closest = self.args
@@ -528,9 +531,9 @@ class _Envelope:
         from concurrent.futures import ThreadPoolExecutor
 
         if self.future is None:
-            self.pool = ThreadPoolExecutor(1)
-            self.future = self.pool.submit(self._run)
-            self.pool.shutdown(wait=False)
+            pool = ThreadPoolExecutor(1)
+            self.future = pool.submit(self._run)
+            pool.shutdown(wait=False)     # (the thread ends with its one task)
 
     def result(self):
         self.start()
