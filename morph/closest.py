@@ -157,7 +157,7 @@ class ClosestPointIndex:
             # triangle name it several times
             need = (cd - self.site_radius[cand] <= bound[:, None]) & (cand != cand[:, :1])
             r, c = np.nonzero(need)
-            key, first, back = np.unique(r * len(self.faces) + cand[r, c], return_index=True, return_inverse=True)
+            _, first, back = np.unique(r * len(self.faces) + cand[r, c], return_index=True, return_inverse=True)
             qu = qt[r[first]]
             t = np.take(self.tri, cand[r[first], c[first]], axis=0)
             pt_u, b_u = point_triangle(qu, t[:, 0], t[:, 1], t[:, 2])
