@@ -111,8 +111,11 @@ class ClosestPointIndex:
         self.faces = np.asarray(faces, dtype=np.int64)
         tri = self.vertices[self.faces]
         self.tri = tri
-        centroid = tri.mean(axis=1)
-        radius = np.linalg.norm(tri - centroid[:, None], axis=2).max(axis=1)
+        # (corner by corner: the same sums as ``tri.mean(axis=1)`` and the norms along ``axis=2``, bit for
+        # bit, without NumPy's slow reductions along an axis of three)
+        c0, c1, c2 = tri[:, 0], tri[:, 1], tri[:, 2]
+        centroid = (c0 + c1 + c2) / 3
+        radius = np.maximum(np.maximum(row_norm(c0 - centroid), row_norm(c1 - centroid)), row_norm(c2 - centroid))
         diagonal = float(np.linalg.norm(self.vertices.max(axis=0) - self.vertices.min(axis=0))) if len(tri) else 0.0
         site_r = max(min(float(np.percentile(radius, 50)), SITE_SHARE * diagonal),
                      float(radius.max()) / max_split, 1e-300)

@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .report import triangle_angles
+from .report import least_angles, min_angles
 from .spherical import cross, face_across, row_norm, sphere_flips
 
 
@@ -219,9 +219,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
 
 def _least_angle(t3: np.ndarray) -> np.ndarray:
     """Per candidate triangle ``(c, pairs)``: its minimum angle in degrees (positions ``t3``)."""
-    nc = len(t3)
-    corners = np.arange(t3.size // 3).reshape(-1, 3)       # the candidate triangles, flat
-    return triangle_angles(t3.reshape(-1, 3), corners).min(axis=1).reshape(nc, -1)
+    return least_angles(t3.reshape(-1, 3, 3)).reshape(len(t3), -1)
 
 
 def _per(slot, nv, x):
@@ -424,7 +422,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     adj = ((adj + adj.T) > 0).tocsr()
     moved = np.zeros(n, dtype=bool)
-    thin = triangle_angles(pos, faces).min(axis=1) < MIN_ANGLE_DEG
+    thin = min_angles(pos, faces) < MIN_ANGLE_DEG
 
     def alignment(which):
         """The alignment round's figure of the faces ``which``: :func:`_alignment`, or in the crease
@@ -436,7 +434,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
 
     def refresh(near, flips):
         """The masks of the faces ``near`` after their corners moved (``flips``: the cheap flip test too)."""
-        thin[near] = triangle_angles(pos, faces[near]).min(axis=1) < MIN_ANGLE_DEG
+        thin[near] = min_angles(pos, faces[near]) < MIN_ANGLE_DEG
         if align:
             aligned[near] = alignment(near)
         if flips:

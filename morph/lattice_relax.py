@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .report import triangle_angles
+from .report import min_angles
 from .lattice import face_incidence
 from .spherical import adjacency, face_areas, normalise, scatter_sum, sphere_flips
 
@@ -54,7 +54,7 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
     deg = np.bincount(faces.ravel(), minlength=n).astype(np.float64)
     incidence = face_incidence(faces, n)
     adj = adjacency(faces, n)
-    thin = triangle_angles(placed[0], faces).min(axis=1) < HOLD_MIN_ANGLE_DEG
+    thin = min_angles(placed[0], faces) < HOLD_MIN_ANGLE_DEG
     spreads, held = [], 0
     for it in range(iterations + 1):
         dens = density(placed)[faces].mean(axis=1)
@@ -89,7 +89,7 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
         before = thin.copy()
         while len(changed):   # points whose move folds the grid or collapses a face stay where they were
             touched = np.unique(incidence[changed].indices)
-            thin[touched] = triangle_angles(new[0], faces[touched]).min(axis=1) < HOLD_MIN_ANGLE_DEG
+            thin[touched] = min_angles(new[0], faces[touched]) < HOLD_MIN_ANGLE_DEG
             worse = (thin[touched] & ~before[touched]) | sphere_flips(trial, faces[touched])
             back = np.zeros(n, dtype=bool)
             back[faces[touched[worse]].ravel()] = True

@@ -64,7 +64,7 @@ from .refine_envelope import refine_envelope
 from .source_split import split_levels, split_source, to_child, to_parent
 from .sphere_embed import progressive_embedding
 from .sphere_stretch import relax_stretch
-from .report import triangle_angles
+from .report import min_angles, triangle_angles
 from . import spherical
 from .sphere_mesh import SphereMesh, sphere_mesh
 
@@ -389,7 +389,7 @@ def _cap_score(placed: tuple, faces: np.ndarray, mesh) -> tuple[int, int]:
     an angle under its ``MIN_ANGLE_DEG``."""
     pos, sface = placed[0], placed[1]
     away = (corner_cosines(pos[faces], sface[faces], mesh.face_normals()) < 0).any(axis=1)
-    return int(away.sum()), int((triangle_angles(pos, faces).min(axis=1) < MIN_ANGLE_DEG).sum())
+    return int(away.sum()), int((min_angles(pos, faces) < MIN_ANGLE_DEG).sum())
 
 
 #: where the flip repair leaves flipped triangles, the lattice is relaxed within this many grid rings of

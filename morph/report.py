@@ -27,17 +27,31 @@ from .spherical import row_norm
 SAMPLES = 20000
 
 
+def _corner_cosines(t: np.ndarray) -> list[np.ndarray]:
+    """Cosines of the interior angles at corners 0, 1 and 2 ``[(m,)] * 3`` of triangles ``t (m, 3, 3)``,
+    from the three edge vectors and their lengths taken once (corner ``i`` between the edges out of it:
+    the same products and sums, bit for bit, as from the two vectors out of each corner)."""
+    edge = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]     # edge i leaves corner i
+    length = [row_norm(e) for e in edge]
+    return [-np.einsum("ij,ij->i", edge[i], edge[i - 1]) / np.maximum(length[i] * length[i - 1], 1e-300)
+            for i in range(3)]
+
+
 def triangle_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Interior angles ``(m, 3)`` in degrees."""
-    t = points[faces]
-    out = []
-    for i in range(3):
-        a = t[:, (i + 1) % 3] - t[:, i]
-        b = t[:, (i + 2) % 3] - t[:, i]
-        na, nb = row_norm(a), row_norm(b)
-        cos = np.einsum("ij,ij->i", a, b) / np.maximum(na * nb, 1e-300)
-        out.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
-    return np.stack(out, axis=1)
+    return np.stack([np.degrees(np.arccos(np.clip(c, -1, 1))) for c in _corner_cosines(points[faces])], axis=1)
+
+
+def min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Minimum interior angle ``(m,)`` in degrees: ``triangle_angles(...).min(axis=1)``, bit for bit
+    (the arc cosine of the largest cosine), twice as fast."""
+    return least_angles(points[faces])
+
+
+def least_angles(t: np.ndarray) -> np.ndarray:
+    """:func:`min_angles` of triangles given by their corners ``t (m, 3, 3)``."""
+    c0, c1, c2 = _corner_cosines(t)
+    return np.degrees(np.arccos(np.clip(np.maximum(np.maximum(c0, c1), c2), -1, 1)))
 
 
 def degenerate_faces(points: np.ndarray, faces: np.ndarray, diagonal: float) -> np.ndarray:
@@ -45,7 +59,7 @@ def degenerate_faces(points: np.ndarray, faces: np.ndarray, diagonal: float) -> 
     below 1e-3 degrees."""
     t = points[faces]
     area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
-    return (area <= 1e-12 * diagonal ** 2) | (triangle_angles(points, faces).min(axis=1) < 1e-3)
+    return (area <= 1e-12 * diagonal ** 2) | (min_angles(points, faces) < 1e-3)
 
 
 def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
@@ -54,7 +68,7 @@ def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
     where ``source`` (with its closest-point index ``src_index``) is given."""
     t = points[faces]
     cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    ang = triangle_angles(points, faces).min(axis=1)
+    ang = min_angles(points, faces)
     degenerate = degenerate_faces(points, faces, diagonal)
     out = {"faces": int(len(faces)), "degenerate": int(degenerate.sum()),
            "min_angle_deg": {"min": float(ang.min()), "p1": float(np.percentile(ang, 1)),
