@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .spherical import cross, face_across, normalise
+from .spherical import cross, face_across, normalise, row_norm
 
 
 class CreaseArcs:
@@ -58,9 +58,9 @@ class CreaseArcs:
         pa, pb = self.s[lo], self.s[hi]                                    # (v, 12, 3)
         qq = np.broadcast_to(q[:, None, :], pa.shape)
         nrm = cross(pa, pb)
-        nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-300)
+        nrm = nrm / np.maximum(row_norm(nrm), 1e-300)[..., None]
         p = qq - np.einsum("ved,ved->ve", qq, nrm)[..., None] * nrm
-        p = p / np.maximum(np.linalg.norm(p, axis=-1, keepdims=True), 1e-300)
+        p = p / np.maximum(row_norm(p), 1e-300)[..., None]
         # beyond an end of the arc: that end (the source's corner)
         inside = (np.einsum("ved,ved->ve", cross(pa, p), nrm) >= 0) & (np.einsum("ved,ved->ve", cross(p, pb), nrm) >= 0)
         end = np.where((np.einsum("ved,ved->ve", qq, pa) >= np.einsum("ved,ved->ve", qq, pb))[..., None], pa, pb)

@@ -59,7 +59,7 @@ from __future__ import annotations
 import numpy as np
 
 from .report import least_angles, min_angles
-from .spherical import cross, face_across, row_norm, sphere_flips
+from .spherical import corner_sum, cross, face_across, row_norm, sphere_flips
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -128,7 +128,7 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     triangles only (cheap where the source's triangles are large), and the exact query only where
     those say flipped; the others the exact query."""
     nrm = _normals(points[faces[which]])
-    centre = points[faces[which]].mean(axis=1)
+    centre = corner_sum(points[faces[which]]) / 3
     agree = np.einsum("kd,kjd->kj", nrm, source_normals[source_face[faces[which]]]).min(axis=1)
     c = closest.query(centre, k=4, exact=False)
     face, bary = c.face, c.bary
@@ -144,7 +144,7 @@ def _flipped_exact(points, faces, which, closest, normals_at) -> tuple[np.ndarra
     (``normals_at``, as in :func:`_flipped`) at the closest point of the face's centre (exact query);
     and the centre's distance from the source."""
     t = points[faces[which]]
-    c = closest.query(t.mean(axis=1))
+    c = closest.query(corner_sum(t) / 3)
     return np.einsum("ij,ij->i", _normals(t), normals_at(c.face, c.bary)) < 0, c.distance
 
 
@@ -159,7 +159,7 @@ def _grid_spacing(verts, q, adj) -> np.ndarray:
     count = adj.indptr[verts + 1] - adj.indptr[verts]
     owner = np.repeat(np.arange(len(verts)), count)
     nbrs = adj.indices[np.repeat(adj.indptr[verts], count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)]
-    return np.bincount(owner, weights=np.linalg.norm(q[nbrs] - q[verts[owner]], axis=1),
+    return np.bincount(owner, weights=row_norm(q[nbrs] - q[verts[owner]]),
                        minlength=len(verts)) / np.maximum(count, 1)
 
 
@@ -176,7 +176,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
         # the tangent frame from the grid (toward the first neighbour): turns with the source
         first = q[adj.indices[adj.indptr[verts]]] - q[verts]
         t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
-        t1 /= np.maximum(np.linalg.norm(t1, axis=1, keepdims=True), 1e-300)
+        t1 /= np.maximum(row_norm(t1), 1e-300)[:, None]
         t2 = cross(q[verts], t1)
         cands = [q[verts], nb_mean]
         directions = directions or DIRECTIONS
@@ -187,7 +187,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
         cands = np.stack(cands, axis=1)                                  # (v, c, 3)
     else:
         cands = np.concatenate([q[verts][:, None], given], axis=1)
-    cands /= np.linalg.norm(cands, axis=2, keepdims=True)
+    cands /= row_norm(cands)[..., None]
     nv, nc = cands.shape[:2]
     # every (corner, incident triangle) pair, with the corner moved to each candidate
     sub = incidence[verts]
@@ -212,7 +212,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     if go.any():
         cpos[go], cface[go], cbary[go] = place(cands[go])
     cface, cbary = cface.ravel(), cbary.reshape(-1, 3)
-    move = np.linalg.norm(cands - q[verts][:, None, :], axis=2) / np.maximum(spacing, 1e-300)[:, None]
+    move = row_norm(cands - q[verts][:, None, :]) / np.maximum(spacing, 1e-300)[:, None]
     return (cands, (cpos, cface, cbary), move, slot, sub.indices,
             moved(pos, cpos.reshape(-1, 3)), moved(sface, cface), moved(sbary, cbary), fold)
 
@@ -252,7 +252,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
         if not len(sus):
             return
         # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
-        cc = closest.query(t3.reshape(-1, 3, 3)[sus].mean(axis=1), k=6, exact=False)
+        cc = closest.query(corner_sum(t3.reshape(-1, 3, 3)[sus]) / 3, k=6, exact=False)
         # the strict test of the module doc
         smooth = np.einsum("kj,kjd->kd", cc.bary, smooth_normals[smooth_faces[cc.face]])
         ns = nrm[sus]
@@ -265,7 +265,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
         # the smaller cosine; where the closest point is on an edge, the face of the two with the lower index (no arbitrary pick)
         face = np.where(on_edge, np.minimum(cc.face, other), cc.face)
         cos[sus] = np.minimum(
-            np.einsum("ij,ij->i", ns, smooth / np.maximum(np.linalg.norm(smooth, axis=1, keepdims=True), 1e-300)),
+            np.einsum("ij,ij->i", ns, smooth / np.maximum(row_norm(smooth), 1e-300)[:, None]),
             np.einsum("ij,ij->i", ns, source_normals[face]))
 
     thin = least < MIN_ANGLE_DEG
@@ -324,7 +324,7 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     risk = face_cos.min(axis=-1) < 0
     thin = least < MIN_ANGLE_DEG
     # % of the diagonal
-    sag = pct * np.abs(np.einsum("cpjd,cpjd->cpj", t3.mean(axis=2)[:, :, None, :] - plane_points[cf],
+    sag = pct * np.abs(np.einsum("cpjd,cpjd->cpj", (corner_sum(t3) / 3)[:, :, None, :] - plane_points[cf],
                                  source_normals[cf])).min(axis=-1)
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     score = np.where(per(fold) > 0, np.inf, 1e4 * per(risk) + 1e2 * per(thin)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .report import min_angles
 from .lattice import face_incidence
-from .spherical import adjacency, face_areas, normalise, scatter_sum, sphere_flips
+from .spherical import adjacency, corner_sum, face_areas, normalise, scatter_sum, sphere_flips
 
 
 #: share of the way toward a triangle's centre per unit of log excess
@@ -57,7 +57,8 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
     thin = min_angles(placed[0], faces) < HOLD_MIN_ANGLE_DEG
     spreads, held = [], 0
     for it in range(iterations + 1):
-        dens = density(placed)[faces].mean(axis=1)
+        d = density(placed)[faces]
+        dens = (d[:, 0] + d[:, 1] + d[:, 2]) / 3     # (the sums of .mean(axis=1), faster)
         excess = np.log(np.maximum(face_areas(placed[0], faces), 1e-300) * dens / np.maximum(target, 1e-300))
         excess -= np.median(excess)
         lo, hi = np.percentile(excess, [5, 95])
@@ -65,7 +66,7 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
         if it == iterations:
             break
         mean_at = np.bincount(faces.ravel(), weights=np.repeat(excess, 3), minlength=n) / np.maximum(deg, 1)
-        centre = normalise(q[faces].mean(axis=1))
+        centre = normalise(corner_sum(q[faces]) / 3)
         pull = []
         for k in range(3):
             v = faces[:, k]

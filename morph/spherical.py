@@ -127,6 +127,12 @@ def row_norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
 
 
+def corner_sum(t: np.ndarray) -> np.ndarray:
+    """``t.sum(axis=-2)`` of triangles' corners ``t (..., 3, d)``, bit for bit (the same sums in the same
+    order), without NumPy's slow reduction along an axis of three; ``/ 3`` gives ``t.mean(axis=-2)``."""
+    return t[..., 0, :] + t[..., 1, :] + t[..., 2, :]
+
+
 def scatter_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """``out (n,)`` or ``(n, d)`` with ``values (k,)`` or ``(k, d)`` summed at ``index (k,)``: what
     ``np.add.at`` into zeros gives, bit for bit (the same sums in the same order), about 9 times faster
@@ -154,8 +160,8 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Faces of a map on the unit sphere that are folded (wound clockwise seen from outside)."""
-    t = s[f]
-    return np.einsum("ij,ij->i", cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), t.sum(axis=1)) <= 0
+    a, b, c = s[f[:, 0]], s[f[:, 1]], s[f[:, 2]]
+    return np.einsum("ij,ij->i", cross(b - a, c - a), a + b + c) <= 0
 
 
 def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.2) -> np.ndarray:
@@ -191,7 +197,7 @@ def mobius_centre(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: 
     """Module doc, step 2: the Mobius image of ``s`` whose ``weight``-weighted face centroid is 0."""
     w = weight / weight.sum()
     for _ in range(iterations):
-        c = (w[:, None] * normalise(s[f].mean(axis=1))).sum(0)
+        c = (w[:, None] * normalise(corner_sum(s[f]) / 3)).sum(0)
         if np.linalg.norm(c) < 1e-6:
             break
         s = _mobius(s, 0.5 * c)
@@ -259,7 +265,7 @@ def _inversion_step(s, f, vel, n) -> np.ndarray:
     """Per vertex, the smallest step ``t > 0`` at which an incident face of ``s + t vel`` has zero
     signed area (``inf`` if none): the roots of ``A0 + A1 t + A2 t^2`` per face."""
     p, u = s[f], vel[f]
-    c = p.sum(axis=1)
+    c = corner_sum(p)
     e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
     d1, d2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
     a0 = np.einsum("ij,ij->i", cross(e1, e2), c)
@@ -453,7 +459,7 @@ def centre_tree(s: np.ndarray, f: np.ndarray):
     """The search tree of the face centres of the spherical map ``s`` (for :func:`locate`)."""
     from scipy.spatial import cKDTree
 
-    return cKDTree(normalise(s[f].mean(axis=1)), balanced_tree=False, compact_nodes=False)
+    return cKDTree(normalise(corner_sum(s[f]) / 3), balanced_tree=False, compact_nodes=False)
 
 
 def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=None):
