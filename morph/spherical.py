@@ -385,15 +385,38 @@ def _in_triangles(s, f, queries, cand):
     return cand[r, pick], np.where(ok[:, None], out, clamped), ok
 
 
-def _first_inside(s, f, queries, cand):
+def _in_triangle(s, f, queries, face):
+    """:func:`_in_triangles` with one candidate face per query ``face (q,)``, bit for bit (the same sums
+    and quotients on flat arrays: a third faster)."""
+    t = s[f[face]]
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    e1, e2 = b - a, c - a
+    nrm = cross(e1, e2)
+    denom = np.einsum("qd,qd->q", nrm, queries)
+    lam = np.einsum("qd,qd->q", nrm, a) / np.where(np.abs(denom) > 1e-300, denom, 1e-300)
+    p = lam[:, None] * queries - a
+    d00, d01, d11 = np.einsum("qd,qd->q", e1, e1), np.einsum("qd,qd->q", e1, e2), np.einsum("qd,qd->q", e2, e2)
+    d20, d21 = np.einsum("qd,qd->q", p, e1), np.einsum("qd,qd->q", p, e2)
+    det = np.maximum(d00 * d11 - d01 * d01, 1e-300)
+    b1 = (d11 * d20 - d01 * d21) / det
+    b2 = (d00 * d21 - d01 * d20) / det
+    b0 = 1 - b1 - b2
+    ok = (b0 >= -1e-9) & (b1 >= -1e-9) & (b2 >= -1e-9) & (denom > 0)
+    c0, c1, c2 = np.clip(b0, 0, None), np.clip(b1, 0, None), np.clip(b2, 0, None)
+    total = np.maximum(c0 + c1 + c2, 1e-300)
+    return face, np.where(ok[:, None], np.stack([b0, b1, b2], -1), np.stack([c0 / total, c1 / total, c2 / total], -1)), ok
+
+
+def _first_inside(s, f, queries, cand, first=None):
     """:func:`_in_triangles`, bit for bit, trying the candidates one column at a time on the queries
-    no earlier column contains (most are in the first or second: fewer triangles are tested)."""
-    face, bary, ok = _in_triangles(s, f, queries, cand[:, :1])     # (the fallback: the first, clamped)
+    no earlier column contains (most are in the first or second: fewer triangles are tested).
+    ``first``: :func:`_in_triangle` of the first column, where it is known."""
+    face, bary, ok = first if first is not None else _in_triangle(s, f, queries, cand[:, 0])   # (the fallback: the first, clamped)
     todo = np.flatnonzero(~ok)
     for j in range(1, cand.shape[1]):
         if not len(todo):
             break
-        fc, bc, hit = _in_triangles(s, f, queries[todo], cand[todo, j:j + 1])
+        fc, bc, hit = _in_triangle(s, f, queries[todo], cand[todo, j])
         idx = todo[hit]
         face[idx], bary[idx], ok[idx] = fc[hit], bc[hit], True
         todo = todo[~hit]
@@ -476,9 +499,10 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=N
     # of the k nearest, so the answer is the same)
     _, near = tree.query(queries, k=1)
     near = np.atleast_1d(near)
-    fc, bc, ok = _in_triangles(s, f, queries, near[:, None])
+    fc, bc, ok = _in_triangle(s, f, queries, near)
     face[ok], bary[ok] = fc[ok], bc[ok]
     todo = todo[~ok]
+    missed = (fc[todo], bc[todo], ok[todo])      # (the first of the k nearest, where it is this one)
     for kk in (k, 0, 64, len(f)):
         if not len(todo):
             break
@@ -486,7 +510,7 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=N
             _, near = tree.query(queries[todo], k=1)
             wf, hit = _walk(s, f, queries[todo], np.atleast_1d(near))
             if hit.any():
-                fc, bc, ok = _in_triangles(s, f, queries[todo[hit]], wf[hit][:, None])
+                fc, bc, ok = _in_triangle(s, f, queries[todo[hit]], wf[hit])
                 idx = todo[hit][ok]
                 face[idx], bary[idx] = fc[ok], bc[ok]
                 done = np.zeros(len(todo), dtype=bool)
@@ -500,9 +524,14 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=N
             cand = np.broadcast_to(np.arange(len(f)), (len(todo), len(f)))
         chunk = max(1, 250_000 // cand.shape[1])
         got_face, got_bary, inside = [], [], []
-        contains = _first_inside if kk == k else _in_triangles
+        if kk == k and not (cand[:, 0] == missed[0]).all():
+            missed = None
         for c0 in range(0, len(todo), chunk):
-            fc, bc, ok = contains(s, f, queries[todo[c0:c0 + chunk]], cand[c0:c0 + chunk])
+            if kk == k:
+                first = None if missed is None else tuple(x[c0:c0 + chunk].copy() for x in missed)
+                fc, bc, ok = _first_inside(s, f, queries[todo[c0:c0 + chunk]], cand[c0:c0 + chunk], first)
+            else:
+                fc, bc, ok = _in_triangles(s, f, queries[todo[c0:c0 + chunk]], cand[c0:c0 + chunk])
             got_face.append(fc)
             got_bary.append(bc)
             inside.append(ok)
