@@ -163,13 +163,17 @@ def _grid_spacing(verts, q, adj) -> np.ndarray:
                        minlength=len(verts)) / np.maximum(count, 1)
 
 
-def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings, directions=None, given=None):
+def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings, directions=None, given=None,
+                placed=None):
     """Candidates ``(v, c, 3)`` on the sphere for the corners ``verts`` (no move, the grid neighbours'
     mean, rings in the tangent plane; or no move and the directions ``given (v, c - 1, 3)``), their
     placement, each corner's move in grid spacings ``(v, c)``, and their incident triangles with the
     corner moved to each candidate: ``slot (pairs,)`` (which corner), the triangles ``tri (pairs, 3)``,
     and per candidate ``(c, pairs, 3, ...)`` the corners' positions, source faces and barycentrics; last, whether each candidate triangle folds the grid on the sphere ``(c, pairs)``
-    (a candidate with one that does is not placed: it keeps the corner's placement)."""
+    (a candidate with one that does is not placed: it keeps the corner's placement). ``placed``, with
+    ``given``: the given candidates' placements known so far, per lattice point ``(known (n, c - 1),
+    positions, source faces, barycentrics)``, used where known and filled in where placed here (the
+    crease round's snaps stay the same until their corner moves: Duck places 58% of them again)."""
     spacing = _grid_spacing(verts, q, adj)
     if given is None:
         nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
@@ -209,8 +213,20 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     cpos = np.repeat(pos[verts][:, None], nc, axis=1)
     cface = np.repeat(sface[verts][:, None], nc, axis=1)
     cbary = np.repeat(sbary[verts][:, None], nc, axis=1)
+    if placed is not None:     # the given candidates' placements known from an earlier pass
+        known, kpos, kface, kbary = placed
+        hit = np.zeros_like(go)
+        hit[:, 1:] = go[:, 1:] & known[verts]
+        hr, hc = np.nonzero(hit)
+        cpos[hr, hc], cface[hr, hc], cbary[hr, hc] = (x[verts[hr], hc - 1] for x in (kpos, kface, kbary))
+        go &= ~hit
     if go.any():
         cpos[go], cface[go], cbary[go] = place(cands[go])
+        if placed is not None:
+            gr, gc = np.nonzero(go)
+            for x, y in zip((kpos, kface, kbary), (cpos, cface, cbary)):
+                x[verts[gr], gc - 1] = y[gr, gc]
+            known[verts[gr], gc - 1] = True
     cface, cbary = cface.ravel(), cbary.reshape(-1, 3)
     move = row_norm(cands - q[verts][:, None, :]) / np.maximum(spacing, 1e-300)[:, None]
     return (cands, (cpos, cface, cbary), move, slot, sub.indices,
@@ -358,13 +374,13 @@ def _crease_deviation(cos: np.ndarray) -> np.ndarray:
 
 
 def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings,
-                  snaps=None):
+                  snaps=None, snaps_placed=None):
     """Like :func:`_align_score`, for the crease round (module doc): the candidates are ``snaps[verts]``,
     the nearest points of the crease arcs around each corner (:meth:`morph.creases.CreaseArcs.project`),
     within ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`."""
     source_normals, _, _, across = normals[:4]
     cands, placed, move, slot, _, t3, cf, cb, fold = _candidates(
-        verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps[verts])
+        verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps[verts], placed=snaps_placed)
     nv, nc = move.shape
     least = _least_angle(t3)
     best = _corner_cosines_either(_normals(t3), cf, cb, source_normals, across)
@@ -514,11 +530,15 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         snaps = np.zeros((n, CREASE_SNAPS, 3))     # a pass's candidates, projected once for the scorer,
         nearest = np.zeros(n)                      # the angle to the nearest,
         projected_at = np.full((n, 3), np.nan)     # and where: projected again only once a corner moved
-        scorer = partial(_crease_score, snaps=snaps)
+        # and their placements, once placed (the same until the corner is projected again)
+        snaps_placed = (np.zeros((n, CREASE_SNAPS), dtype=bool), np.zeros((n, CREASE_SNAPS, 3)),
+                        np.zeros((n, CREASE_SNAPS), dtype=sface.dtype), np.zeros((n, CREASE_SNAPS, 3)))
+        scorer = partial(_crease_score, snaps=snaps, snaps_placed=snaps_placed)
 
         def within(verts):     # a crease arc within reach (the move's own measure, :func:`_candidates`)
             again = verts[~(projected_at[verts] == q[verts]).all(axis=1)]
             snaps[again], ang = creases.project(q[again], sface[again], CREASE_SNAPS)
+            snaps_placed[0][again] = False
             nearest[again], projected_at[again] = ang[:, 0], q[again]
             # (the chord of that angle against the spacing: the candidate's move in grid spacings)
             return verts[2 * np.sin(0.5 * np.minimum(nearest[verts], np.pi)) <= CREASE_REACH * _grid_spacing(verts, q, adj)]
