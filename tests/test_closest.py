@@ -1,5 +1,5 @@
-"""The exact closest-point index, the point location on a spherical map and the scatter sum, against
-brute force and NumPy."""
+"""The exact closest-point index, the point location on a spherical map, the scatter sum and the other
+fast kernels of the refinement, against brute force and NumPy."""
 
 import numpy as np
 import trimesh
@@ -67,3 +67,33 @@ def test_scatter_sum_is_add_at_bit_for_bit():
     want1 = np.zeros(50)
     np.add.at(want1, index, values[:, 0])
     assert np.array_equal(scatter_sum(index, values[:, 0], 50), want1)
+
+
+def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
+    # the refinement's lattices are compared bit for bit across speed-ups (md5): these kernels promise it
+    from morph.report import min_angles, triangle_angles
+    from morph.spherical import _in_triangle, _in_triangles, corner_sum
+
+    rng = np.random.default_rng(11)
+    points = rng.normal(size=(3000, 3)) * 10.0 ** rng.uniform(-3, 3, size=(3000, 1))
+    points[::5] = points[1::5] + 1e-9 * rng.normal(size=points[1::5].shape)     # slivers
+    faces = rng.integers(0, len(points), size=(6000, 3))
+    faces[::13, 2] = faces[::13, 1]                                                # degenerate
+    assert np.array_equal(min_angles(points, faces), triangle_angles(points, faces).min(axis=1), equal_nan=True)
+    # the interior angles from the two vectors out of each corner, as the report had them
+    t = points[faces]
+    by_corner = []
+    for i in range(3):
+        a, b = t[:, (i + 1) % 3] - t[:, i], t[:, (i + 2) % 3] - t[:, i]
+        cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        by_corner.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    assert np.array_equal(triangle_angles(points, faces), np.stack(by_corner, axis=1), equal_nan=True)
+    assert np.array_equal(corner_sum(t), t.sum(axis=1)) and np.array_equal(corner_sum(t) / 3, t.mean(axis=1))
+    # one candidate face per direction, inside or not (clamped)
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    s, f = normalise(np.asarray(sphere.vertices, dtype=float)), np.asarray(sphere.faces)
+    face = rng.integers(0, len(f), size=4000)
+    q = normalise(np.einsum("qk,qkd->qd", rng.dirichlet([1, 1, 1], size=4000) * 1.3 - 0.1, s[f[face]]))
+    want, got = _in_triangles(s, f, q, face[:, None]), _in_triangle(s, f, q, face)
+    assert 0.2 < want[2].mean() < 0.9
+    assert all(np.array_equal(a, b) for a, b in zip(want, got))
