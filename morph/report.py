@@ -29,8 +29,9 @@ SAMPLES = 20000
 
 def _corner_cosines(t: np.ndarray) -> list[np.ndarray]:
     """Cosines of the interior angles at corners 0, 1 and 2 ``[(m,)] * 3`` of triangles ``t (m, 3, 3)``,
-    from the three edge vectors and their lengths taken once (corner ``i`` between the edges out of it:
-    the same products and sums, bit for bit, as from the two vectors out of each corner)."""
+    from the three edge vectors and their lengths taken once (corner ``i`` between edge ``i``, which
+    leaves it, and edge ``i - 1`` reversed: the same products and sums, bit for bit, as from the two
+    vectors out of each corner)."""
     edge = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]     # edge i leaves corner i
     length = [row_norm(e) for e in edge]
     return [-np.einsum("ij,ij->i", edge[i], edge[i - 1]) / np.maximum(length[i] * length[i - 1], 1e-300)
