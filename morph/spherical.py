@@ -65,27 +65,85 @@ def is_sphere_like(faces: np.ndarray, n_vertices: int) -> str | None:
 
 
 def cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3, lo: float | None = None):
-    """Cotangent stiffness matrix ``K`` (positive semi-definite, rows sum to 0) and face areas."""
-    from scipy.sparse import coo_matrix
+    """Cotangent stiffness matrix ``K`` (positive semi-definite, rows sum to 0) and face areas. Filled in
+    through the mesh's :class:`_StiffnessPattern` where it can be (the density flow builds it 30 times
+    on the same faces: Duck's 2.0 -> 0.8 ms, LeePerrySmith's 6.5 -> 3.4 ms), else by SciPy."""
+    from scipy.sparse import coo_matrix, csr_matrix, diags
 
     n = len(v)
     t = v[f]
     area2 = row_norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
-    rows, cols, vals = [], [], []
-    for k in range(3):
-        i, j, o = f[:, (k + 1) % 3], f[:, (k + 2) % 3], f[:, k]
-        a, b = v[i] - v[o], v[j] - v[o]
-        cot = np.einsum("ij,ij->i", a, b) / np.maximum(area2, 1e-300)
+    vals = []
+    for k in range(3):      # the weight of the edge opposite corner k, once per direction
+        o = t[:, k]
+        cot = np.einsum("ij,ij->i", t[:, (k + 1) % 3] - o, t[:, (k + 2) % 3] - o) / np.maximum(area2, 1e-300)
         w = 0.5 * np.clip(cot, -clip if lo is None else lo, clip)
-        rows += [i, j]
-        cols += [j, i]
         vals += [w, w]
-    rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    vals = np.concatenate(vals)
+    pattern = _stiffness_pattern(f, n)
+    data = pattern.values(vals) if pattern is not None else None
+    if data is not None:
+        return csr_matrix((data, pattern.indices, pattern.indptr), shape=(n, n)), 0.5 * area2
+    rows, cols = _stiffness_entries(f)
     w = coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
     deg = np.asarray(w.sum(axis=1)).ravel()
-    from scipy.sparse import diags
-
     return (diags(deg) - w).tocsr(), 0.5 * area2
+
+
+def _stiffness_entries(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column of each of :func:`cot_stiffness`'s weights (corner ``k``'s edge, both ways)."""
+    rows, cols = [], []
+    for k in range(3):
+        i, j = f[:, (k + 1) % 3], f[:, (k + 2) % 3]
+        rows += [i, j]
+        cols += [j, i]
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+class _StiffnessPattern:
+    """Where :func:`cot_stiffness`'s weights go on one mesh, so that its matrix is filled in directly
+    with the values SciPy's ``diags(deg) - coo_matrix(w).tocsr()`` gives, bit for bit: each entry off
+    the diagonal the sum of its edge's two weights (two, so the order does not matter), each diagonal
+    entry its row's sum in column order (``np.add.reduceat``, as SciPy sums a row)."""
+
+    def __init__(self, f: np.ndarray, n: int):
+        rows, cols = _stiffness_entries(f)
+        key, slot, count = np.unique(rows.astype(np.int64) * n + cols, return_inverse=True, return_counts=True)
+        self.slot = slot.ravel()
+        w_row, w_col = key // n, key % n
+        self.w_indptr = np.searchsorted(w_row, np.arange(n + 1))
+        # (at most two weights per entry, none on the diagonal, no empty row: else SciPy builds it)
+        self.usable = bool((count <= 2).all() and (w_row != w_col).all() and (np.diff(self.w_indptr) > 0).all())
+        all_row, all_col = np.concatenate([w_row, np.arange(n)]), np.concatenate([w_col, np.arange(n)])
+        order = np.lexsort((all_col, all_row))
+        self.indices = all_col[order].astype(np.int32)
+        self.indptr = np.searchsorted(all_row[order], np.arange(n + 1)).astype(np.int32)
+        at = np.empty(len(order), dtype=np.int64)
+        at[order] = np.arange(len(order))
+        self.off_diagonal, self.diagonal = at[:len(key)], at[len(key):]
+
+    def values(self, vals: np.ndarray) -> np.ndarray | None:
+        """The matrix's data from the weights ``vals``, or None where an entry is 0 (SciPy leaves those
+        out, so its sparsity would differ)."""
+        w = np.bincount(self.slot, weights=vals, minlength=len(self.off_diagonal))
+        data = np.empty(len(self.off_diagonal) + len(self.diagonal))
+        data[self.off_diagonal] = 0.0 - w
+        data[self.diagonal] = np.add.reduceat(w, self.w_indptr[:-1])
+        return data if (data != 0).all() else None
+
+
+_PATTERN_CACHE: dict = {}
+
+
+def _stiffness_pattern(f: np.ndarray, n: int) -> _StiffnessPattern | None:
+    """The :class:`_StiffnessPattern` of ``f`` (cached for the last mesh asked), or None where unusable."""
+    key = (n, f.shape, hash(f.tobytes()))
+    hit = _PATTERN_CACHE.get(key)     # (one lookup: safe where threads share the cache)
+    if hit is None:
+        hit = _StiffnessPattern(f, n)
+        _PATTERN_CACHE.clear()
+        _PATTERN_CACHE[key] = hit
+    return hit if hit.usable else None
 
 
 def _solver(matrix):

@@ -97,3 +97,30 @@ def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     want, got = _in_triangles(s, f, q, face[:, None]), _in_triangle(s, f, q, face)
     assert 0.2 < want[2].mean() < 0.9
     assert all(np.array_equal(a, b) for a, b in zip(want, got))
+
+
+def test_the_stiffness_matrix_filled_in_through_its_pattern_is_scipys():
+    from scipy.sparse import coo_matrix, diags
+
+    from morph.spherical import _stiffness_pattern, cot_stiffness
+
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    f = np.asarray(ico.faces)
+    rng = np.random.default_rng(2)
+    v = np.asarray(ico.vertices) * [1.0, 2.0, 0.5] + 0.01 * rng.normal(size=ico.vertices.shape)
+    assert _stiffness_pattern(f, len(v)) is not None
+    for clip, lo in ((1e3, None), (0.5, 0.0)):      # (the second clips weights to 0: SciPy builds that one)
+        t = v[f]
+        area2 = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+        rows, cols, vals = [], [], []
+        for k in range(3):
+            i, j, o = f[:, (k + 1) % 3], f[:, (k + 2) % 3], f[:, k]
+            w = 0.5 * np.clip(np.einsum("ij,ij->i", v[i] - v[o], v[j] - v[o]) / area2, -clip if lo is None else lo, clip)
+            rows += [i, j]
+            cols += [j, i]
+            vals += [w, w]
+        w = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(len(v), len(v))).tocsr()
+        want = (diags(np.asarray(w.sum(axis=1)).ravel()) - w).tocsr()
+        got, _ = cot_stiffness(v, f, clip, lo)
+        assert np.array_equal(got.indptr, want.indptr) and np.array_equal(got.indices, want.indices)
+        assert np.array_equal(got.data, want.data)
