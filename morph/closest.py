@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .spherical import row_norm
+from .spherical import gather, row_norm
 
 
 def point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
@@ -145,10 +145,10 @@ class ClosestPointIndex:
         n_sites = len(self.owner)
         kk = min(k, n_sites)
         while len(todo):
-            cd, ci = self.tree.query(queries[todo], k=kk)
+            qt = gather(queries, todo)
+            cd, ci = self.tree.query(qt, k=kk)
             cd = cd.reshape(len(todo), kk)
             cand = self.owner[ci.reshape(len(todo), kk)]
-            qt = queries[todo]
             # the first candidate's triangle of each query bounds the distance (with the best so far) ...
             t = np.take(self.tri, cand[:, 0], axis=0)
             pt0, b0 = point_triangle(qt, t[:, 0], t[:, 1], t[:, 2])
@@ -161,7 +161,7 @@ class ClosestPointIndex:
             need = (cd - self.site_radius[cand] <= bound[:, None]) & (cand != cand[:, :1])
             r, c = np.nonzero(need)
             _, first, back = np.unique(r * len(self.faces) + cand[r, c], return_index=True, return_inverse=True)
-            qu = qt[r[first]]
+            qu = gather(qt, r[first])
             t = np.take(self.tri, cand[r[first], c[first]], axis=0)
             pt_u, b_u = point_triangle(qu, t[:, 0], t[:, 1], t[:, 2])
             d[r, c] = row_norm(pt_u - qu)[back]

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .spherical import cross, face_across, normalise, row_norm
+from .spherical import cross, face_across, gather, normalise, row_norm
 
 
 class CreaseArcs:
@@ -49,13 +49,13 @@ class CreaseArcs:
         near = np.concatenate([k[:, None], np.where(k[:, None] >= 0, self.across[np.maximum(k, 0)], -1)], axis=1)
         ok_face = near >= 0
         fk = np.maximum(near, 0)                                           # (v, 4)
-        tri = self.f[fk]                                                   # (v, 4, 3)
+        tri = gather(self.f, fk)                                           # (v, 4, 3)
         a = np.stack([tri[:, :, (c + 1) % 3] for c in range(3)], axis=2)  # (v, 4, 3): edge opposite corner c
         b = np.stack([tri[:, :, (c + 2) % 3] for c in range(3)], axis=2)
         ok = self.crease[fk] & ok_face[:, :, None]
         lo, hi = np.minimum(a, b).reshape(len(q), -1), np.maximum(a, b).reshape(len(q), -1)   # the same way round
         ok = ok.reshape(len(q), -1)
-        pa, pb = self.s[lo], self.s[hi]                                    # (v, 12, 3)
+        pa, pb = gather(self.s, lo), gather(self.s, hi)                    # (v, 12, 3)
         qq = np.broadcast_to(q[:, None, :], pa.shape)
         nrm = cross(pa, pb)
         nrm = nrm / np.maximum(row_norm(nrm), 1e-300)[..., None]

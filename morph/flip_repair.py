@@ -59,7 +59,7 @@ from __future__ import annotations
 import numpy as np
 
 from .report import least_angles, min_angles
-from .spherical import corner_sum, cross, face_across, row_norm, sphere_flips
+from .spherical import corner_sum, cross, face_across, gather, row_norm, sphere_flips
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -127,9 +127,11 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     (cosine at least ``SUSPECT_COS`` with ``source_normals`` for all of them) get the nearest sites'
     triangles only (cheap where the source's triangles are large), and the exact query only where
     those say flipped; the others the exact query."""
-    nrm = _normals(points[faces[which]])
-    centre = corner_sum(points[faces[which]]) / 3
-    agree = np.einsum("kd,kjd->kj", nrm, source_normals[source_face[faces[which]]]).min(axis=1)
+    corners = gather(faces, which)
+    t = gather(points, corners)
+    nrm = _normals(t)
+    centre = corner_sum(t) / 3
+    agree = np.einsum("kd,kjd->kj", nrm, gather(source_normals, gather(source_face, corners))).min(axis=1)
     c = closest.query(centre, k=4, exact=False)
     face, bary = c.face, c.bary
     exact = np.flatnonzero((agree < SUSPECT_COS) | (np.einsum("ij,ij->i", nrm, normals_at(face, bary)) < 0))
@@ -143,7 +145,7 @@ def _flipped_exact(points, faces, which, closest, normals_at) -> tuple[np.ndarra
     """The report's test itself on the faces ``which``: a normal against the source's normal
     (``normals_at``, as in :func:`_flipped`) at the closest point of the face's centre (exact query);
     and the centre's distance from the source."""
-    t = points[faces[which]]
+    t = gather(points, gather(faces, which))
     c = closest.query(corner_sum(t) / 3)
     return np.einsum("ij,ij->i", _normals(t), normals_at(c.face, c.bary)) < 0, c.distance
 
@@ -159,7 +161,7 @@ def _grid_spacing(verts, q, adj) -> np.ndarray:
     count = adj.indptr[verts + 1] - adj.indptr[verts]
     owner = np.repeat(np.arange(len(verts)), count)
     nbrs = adj.indices[np.repeat(adj.indptr[verts], count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)]
-    return np.bincount(owner, weights=row_norm(q[nbrs] - q[verts[owner]]),
+    return np.bincount(owner, weights=row_norm(gather(q, nbrs) - gather(q, verts[owner])),
                        minlength=len(verts)) / np.maximum(count, 1)
 
 
@@ -175,22 +177,23 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     positions, source faces, barycentrics)``, used where known and filled in where placed here (the
     crease round's snaps stay the same until their corner moves: Duck places 58% of them again)."""
     spacing = _grid_spacing(verts, q, adj)
+    qv = gather(q, verts)
     if given is None:
         nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
         # the tangent frame from the grid (toward the first neighbour): turns with the source
-        first = q[adj.indices[adj.indptr[verts]]] - q[verts]
-        t1 = first - np.einsum("ij,ij->i", first, q[verts])[:, None] * q[verts]
+        first = gather(q, adj.indices[adj.indptr[verts]]) - qv
+        t1 = first - np.einsum("ij,ij->i", first, qv)[:, None] * qv
         t1 /= np.maximum(row_norm(t1), 1e-300)[:, None]
-        t2 = cross(q[verts], t1)
-        cands = [q[verts], nb_mean]
+        t2 = cross(qv, t1)
+        cands = [qv, nb_mean]
         directions = directions or DIRECTIONS
         for r in rings:
             for k in range(directions):
                 a = 2 * np.pi * k / directions
-                cands.append(q[verts] + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
+                cands.append(qv + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
         cands = np.stack(cands, axis=1)                                  # (v, c, 3)
     else:
-        cands = np.concatenate([q[verts][:, None], given], axis=1)
+        cands = np.concatenate([qv[:, None], given], axis=1)
     cands /= row_norm(cands)[..., None]
     nv, nc = cands.shape[:2]
     # every (corner, incident triangle) pair, with the corner moved to each candidate
@@ -200,7 +203,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     rows, cols = np.nonzero(tri == verts[slot][:, None])
 
     def moved(current, candidate):
-        out = np.broadcast_to(current[tri], (nc,) + tri.shape + current.shape[1:]).copy()
+        out = np.broadcast_to(gather(current, tri), (nc,) + tri.shape + current.shape[1:]).copy()
         out[:, rows, cols] = np.swapaxes(candidate.reshape((nv, nc) + current.shape[1:])[slot[rows]], 0, 1)
         return out
 
@@ -210,9 +213,9 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     # corner's placement: no move, or a candidate that scores inf whatever it is)
     go = ~(_per(slot, nv, fold) > 0)
     go[:, 0] = False
-    cpos = np.repeat(pos[verts][:, None], nc, axis=1)
+    cpos = np.repeat(gather(pos, verts)[:, None], nc, axis=1)
     cface = np.repeat(sface[verts][:, None], nc, axis=1)
-    cbary = np.repeat(sbary[verts][:, None], nc, axis=1)
+    cbary = np.repeat(gather(sbary, verts)[:, None], nc, axis=1)
     if placed is not None:     # the given candidates' placements known from an earlier pass
         known, kpos, kface, kbary = placed
         hit = np.zeros_like(go)
@@ -228,7 +231,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
                 x[verts[gr], gc - 1] = y[gr, gc]
             known[verts[gr], gc - 1] = True
     cface, cbary = cface.ravel(), cbary.reshape(-1, 3)
-    move = row_norm(cands - q[verts][:, None, :]) / np.maximum(spacing, 1e-300)[:, None]
+    move = row_norm(cands - qv[:, None, :]) / np.maximum(spacing, 1e-300)[:, None]
     return (cands, (cpos, cface, cbary), move, slot, sub.indices,
             moved(pos, cpos.reshape(-1, 3)), moved(sface, cface), moved(sbary, cbary), fold)
 
@@ -255,7 +258,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     least = _least_angle(t3)
     nrm = _normals(t3).reshape(-1, 3)
     # only triangles flipped now or not clearly with the source faces their corners lie on are tested
-    cos = np.einsum("kd,kjd->kj", nrm, source_normals[cf.reshape(-1, 3)]).min(axis=1)
+    cos = np.einsum("kd,kjd->kj", nrm, gather(source_normals, cf.reshape(-1, 3))).min(axis=1)
     flip = np.zeros(len(nrm), dtype=bool)
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     # not those of candidates that fold the grid on the sphere (scored inf whatever they are)
@@ -270,19 +273,19 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
         # the nearest sites' triangles, without the proof: centres of candidate triangles can lie deep inside
         cc = closest.query(corner_sum(t3.reshape(-1, 3, 3)[sus]) / 3, k=6, exact=False)
         # the strict test of the module doc
-        smooth = np.einsum("kj,kjd->kd", cc.bary, smooth_normals[smooth_faces[cc.face]])
-        ns = nrm[sus]
+        smooth = np.einsum("kj,kjd->kd", cc.bary, gather(smooth_normals, gather(smooth_faces, cc.face)))
+        ns = gather(nrm, sus)
         low = np.argmin(cc.bary, axis=1)
         other = across[cc.face, (low + 1) % 3]             # the face across the edge opposite that corner
         on_edge = (cc.bary[np.arange(len(low)), low] <= 1e-6) & (other >= 0)
         flip[sus] = ((np.einsum("ij,ij->i", ns, smooth) < 0)
-                     | (np.einsum("ij,ij->i", ns, source_normals[cc.face]) < 0)
-                     | (on_edge & (np.einsum("ij,ij->i", ns, source_normals[np.maximum(other, 0)]) < 0)))
+                     | (np.einsum("ij,ij->i", ns, gather(source_normals, cc.face)) < 0)
+                     | (on_edge & (np.einsum("ij,ij->i", ns, gather(source_normals, np.maximum(other, 0))) < 0)))
         # the smaller cosine; where the closest point is on an edge, the face of the two with the lower index (no arbitrary pick)
         face = np.where(on_edge, np.minimum(cc.face, other), cc.face)
         cos[sus] = np.minimum(
             np.einsum("ij,ij->i", ns, smooth / np.maximum(row_norm(smooth), 1e-300)[:, None]),
-            np.einsum("ij,ij->i", ns, source_normals[face]))
+            np.einsum("ij,ij->i", ns, gather(source_normals, face)))
 
     thin = least < MIN_ANGLE_DEG
     degenerate, thin_count = per(least < DEGENERATE_DEG), per(thin)
@@ -316,7 +319,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
 def corner_cosines(pos, sface, source_normals) -> np.ndarray:
     """Cosines ``(..., 3)`` of the normals of triangles given by their corners' positions
     ``pos (..., 3, 3)`` with the normals of the source faces ``sface (..., 3)`` their corners lie on."""
-    return np.einsum("...d,...jd->...j", _normals(pos), source_normals[sface])
+    return np.einsum("...d,...jd->...j", _normals(pos), gather(source_normals, sface))
 
 
 def _alignment(pos, sface, source_normals) -> np.ndarray:
@@ -340,8 +343,8 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     risk = face_cos.min(axis=-1) < 0
     thin = least < MIN_ANGLE_DEG
     # % of the diagonal
-    sag = pct * np.abs(np.einsum("cpjd,cpjd->cpj", (corner_sum(t3) / 3)[:, :, None, :] - plane_points[cf],
-                                 source_normals[cf])).min(axis=-1)
+    sag = pct * np.abs(np.einsum("cpjd,cpjd->cpj", (corner_sum(t3) / 3)[:, :, None, :] - gather(plane_points, cf),
+                                 gather(source_normals, cf))).min(axis=-1)
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     score = np.where(per(fold) > 0, np.inf, 1e4 * per(risk) + 1e2 * per(thin)
                      + np.round(ALIGN_WEIGHT * per(np.maximum(0.0, ALIGN_COS - face_cos.max(axis=-1)))
@@ -353,7 +356,7 @@ def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndar
     """Cosines ``(..., 3)`` of triangle normals ``nrm (..., 3)`` with their corners' source faces
     ``cface (..., 3)``, a corner on an edge (barycentrics ``cbary (..., 3, 3)``) taking the better of
     the edge's two faces: a point on a crease belongs to both facets."""
-    cos = np.einsum("...d,...jd->...j", nrm, source_normals[cface])
+    cos = np.einsum("...d,...jd->...j", nrm, gather(source_normals, cface))
     flat_cos, flat_face = cos.reshape(-1, 3), cface.reshape(-1, 3)
     flat_nrm, flat_bary = nrm.reshape(-1, 3), cbary.reshape(-1, 3, 3)
     for k in range(3):

@@ -123,10 +123,12 @@ class SourceMesh:
         the edge, the angle-weighted mean of the normals of the faces around the vertex (welded).
         Where two faces are equally close to a query, their closest points are the same edge or vertex
         point, so this does not depend on which face a closest-point query names."""
+        from .spherical import gather
+
         face = np.asarray(face, dtype=np.int64)
         bary = np.asarray(bary)
         fn, across, vn = self._pseudo_normal_parts
-        out = fn[face]
+        out = gather(fn, face)
         zero = bary == 0
         count = zero.sum(axis=1)
         edge = np.flatnonzero(count == 1)

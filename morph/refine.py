@@ -262,8 +262,8 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     def place(q):
         """Positions on the repaired mesh and the source face and barycentrics of their attributes."""
         pf, pb = spherical.locate(s, f, q, tree=tree)
-        pos = np.einsum("kj,kjd->kd", pb, v[f[pf]])
-        sf = source_face[pf].copy()
+        pos = np.einsum("kj,kjd->kd", pb, spherical.gather(v, spherical.gather(f, pf)))
+        sf = source_face[pf]
         fill = sf < 0
         if fill.any():   # on a face that closes a hole: the attributes of the closest source point
             c = closest.query(pos[fill])

@@ -22,7 +22,7 @@ import numpy as np
 from .closest import ClosestPointIndex, sample_surface
 from .lattice import CASE_NAMES, STATUS_NAMES, Lattice
 from .mesh_io import SourceMesh, topology
-from .spherical import row_norm
+from .spherical import gather, row_norm
 
 SAMPLES = 20000
 
@@ -40,13 +40,13 @@ def _corner_cosines(t: np.ndarray) -> list[np.ndarray]:
 
 def triangle_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Interior angles ``(m, 3)`` in degrees."""
-    return np.stack([np.degrees(np.arccos(np.clip(c, -1, 1))) for c in _corner_cosines(points[faces])], axis=1)
+    return np.stack([np.degrees(np.arccos(np.clip(c, -1, 1))) for c in _corner_cosines(gather(points, faces))], axis=1)
 
 
 def min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Minimum interior angle ``(m,)`` in degrees: ``triangle_angles(...).min(axis=1)``, bit for bit
     (the arc cosine of the largest cosine), twice as fast."""
-    return least_angles(points[faces])
+    return least_angles(gather(points, faces))
 
 
 def least_angles(t: np.ndarray) -> np.ndarray:
