@@ -109,7 +109,7 @@ class ClosestPointIndex:
 
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
-        tri = self.vertices[self.faces]
+        tri = gather(self.vertices, self.faces)
         self.tri = tri
         # (corner by corner: the same sums as ``tri.mean(axis=1)`` and the norms along ``axis=2``, bit for
         # bit, without NumPy's slow reductions along an axis of three)
@@ -193,7 +193,7 @@ def closest_points(queries, vertices, faces) -> Closest:
 
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0):
     """Area-weighted uniform samples on a mesh: ``(points (count, 3), face (count,))`` (deterministic)."""
-    tri = np.asarray(vertices, dtype=np.float64)[faces]
+    tri = gather(np.asarray(vertices, dtype=np.float64), faces)
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     rng = np.random.default_rng(seed)
     f = rng.choice(len(faces), size=count, p=area / area.sum())
@@ -201,4 +201,4 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: in
     s = np.sqrt(r1)
     # uniform barycentrics on a triangle
     b = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    return np.einsum("ij,ijk->ik", b, tri[f]), f
+    return np.einsum("ij,ijk->ik", b, gather(tri, f)), f

@@ -23,7 +23,7 @@ import numpy as np
 
 from .report import min_angles
 from .lattice import face_incidence
-from .spherical import adjacency, corner_sum, face_areas, normalise, scatter_sum, sphere_flips
+from .spherical import adjacency, corner_sum, face_areas, gather, normalise, scatter_sum, sphere_flips
 
 
 #: share of the way toward a triangle's centre per unit of log excess
@@ -66,12 +66,12 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
         if it == iterations:
             break
         mean_at = np.bincount(faces.ravel(), weights=np.repeat(excess, 3), minlength=n) / np.maximum(deg, 1)
-        centre = normalise(corner_sum(q[faces]) / 3)
+        centre = normalise(corner_sum(gather(q, faces)) / 3)
         pull = []
         for k in range(3):
             v = faces[:, k]
             w = np.clip(excess - mean_at[v], -MAX_EXCESS, MAX_EXCESS)
-            pull.append(w[:, None] * (centre - q[v]))
+            pull.append(w[:, None] * (centre - gather(q, v)))
         move = scatter_sum(faces.T.ravel(), np.concatenate(pull), n)     # (corner 0 of every face first, ...)
         move *= (STEP / np.maximum(deg, 1))[:, None]
         for _ in range(MOVE_SMOOTHING):
@@ -80,10 +80,10 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
         move[~movable] = 0
         changed = np.flatnonzero(np.any(move != 0, axis=1))
         trial = q.copy()            # only the points that move are placed again
-        trial[changed] = normalise(q[changed] + move[changed])
+        trial[changed] = normalise(gather(q, changed) + gather(move, changed))
         new = tuple(x.copy() for x in placed)
         if len(changed):
-            for a, b in zip(new, place(trial[changed])):
+            for a, b in zip(new, place(gather(trial, changed))):
                 a[changed] = b
         free = np.zeros(n, dtype=bool)
         free[changed] = True
