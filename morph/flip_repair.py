@@ -201,11 +201,13 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     slot = np.repeat(np.arange(nv), np.diff(sub.indptr))              # (pairs,)
     tri = faces[sub.indices]                                          # (pairs, 3)
     rows, cols = np.nonzero(tri == verts[slot][:, None])
+    # per candidate, each triangle's corners: its own, or the candidate's for the corner that moves
+    # (row ``n + corner * nc + candidate`` of the current values followed by the candidates')
+    which = np.broadcast_to(tri, (nc,) + tri.shape).copy()
+    which[:, rows, cols] = len(q) + (slot[rows][None, :] * nc + np.arange(nc)[:, None])
 
     def moved(current, candidate):
-        out = np.broadcast_to(gather(current, tri), (nc,) + tri.shape + current.shape[1:]).copy()
-        out[:, rows, cols] = np.swapaxes(candidate.reshape((nv, nc) + current.shape[1:])[slot[rows]], 0, 1)
-        return out
+        return gather(np.concatenate([current, candidate.reshape((nv * nc,) + current.shape[1:])]), which)
 
     ts = moved(q, cands)
     fold = sphere_flips(ts.reshape(-1, 3), np.arange(ts.size // 3).reshape(-1, 3)).reshape(nc, -1)
