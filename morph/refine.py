@@ -141,7 +141,12 @@ def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols
     frame) of the ring's stage-1 hits, made increasing and blended with the even spacing by ``pull``.
     This keeps the paper's layout: ring ``r`` lies where the paper's slice ``r`` cut the model, on every
     model, so rows of different heads land on corresponding heights."""
-    even = np.pi * (np.arange(rows) + 1) / (rows + 1)
+    return blend_latitudes(slice_latitudes(hit_local, hit_index, rows, cols), rows, pull)
+
+
+def slice_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols: int) -> np.ndarray | None:
+    """:func:`ring_latitudes`' median polar angle of each ring's stage-1 hits, made increasing (None
+    where fewer than two rings have hits): the same for every pull."""
     ring = hit_index // cols
     on_ring = ring < rows
     theta = np.arccos(np.clip(hit_local[on_ring, 1], -1, 1))
@@ -151,7 +156,7 @@ def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols
         med[k] = np.median(theta[r == k])
     known = np.flatnonzero(np.isfinite(med))
     if len(known) < 2:
-        return even
+        return None
     med = np.interp(np.arange(rows), known, med[known])
     # increasing, with at least a tenth of the even spacing between rings, and off the poles
     gap = 0.1 * np.pi / (rows + 1)
@@ -159,6 +164,14 @@ def ring_latitudes(hit_local: np.ndarray, hit_index: np.ndarray, rows: int, cols
     med = np.minimum(med, np.pi - gap * (rows - np.arange(rows)))
     for k in range(1, rows):
         med[k] = max(med[k], med[k - 1] + gap)
+    return med
+
+
+def blend_latitudes(med: np.ndarray | None, rows: int, pull: float) -> np.ndarray:
+    """:func:`ring_latitudes` from the :func:`slice_latitudes` ``med`` (the even rings where None)."""
+    even = np.pi * (np.arange(rows) + 1) / (rows + 1)
+    if med is None:
+        return even
     out = (1 - pull) * even + pull * med
     # the bands next to the poles keep at least their unfitted shape (the first ring half as far from its
     # pole as the second, as on the even grid): closer, their triangles fall under 2 degrees
@@ -280,8 +293,10 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     # whose lattice leaves at most LAYOUT_SLACK more of the area uncovered than the even rings
     hit_local = hit_sphere @ rot.T @ lattice.ellipsoid.world_from_local
 
+    slices = slice_latitudes(hit_local, np.flatnonzero(hit), lattice.rows, lattice.cols)
+
     def layout(pull):
-        theta = ring_latitudes(hit_local, np.flatnonzero(hit), lattice.rows, lattice.cols, pull)
+        theta = blend_latitudes(slices, lattice.rows, pull)
         q = unit_points(lattice.rows, lattice.cols, theta) @ lattice.ellipsoid.world_from_local.T @ rot
         placed = place(q)
         return pull, uncovered_share(mesh, lattice.replace(positions=placed[0])), q, placed
