@@ -59,7 +59,7 @@ from __future__ import annotations
 import numpy as np
 
 from .report import least_angles, min_angles
-from .spherical import corner_sum, cross, face_across, gather, row_norm, sphere_flips
+from .spherical import corner_max, corner_min, corner_sum, cross, face_across, gather, row_norm, sphere_flips
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -131,7 +131,7 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     t = gather(points, corners)
     nrm = _normals(t)
     centre = corner_sum(t) / 3
-    agree = np.einsum("kd,kjd->kj", nrm, gather(source_normals, gather(source_face, corners))).min(axis=1)
+    agree = corner_min(np.einsum("kd,kjd->kj", nrm, gather(source_normals, gather(source_face, corners))))
     c = closest.query(centre, k=4, exact=False)
     face, bary = c.face, c.bary
     exact = np.flatnonzero((agree < SUSPECT_COS) | (np.einsum("ij,ij->i", nrm, normals_at(face, bary)) < 0))
@@ -260,7 +260,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     least = _least_angle(t3)
     nrm = _normals(t3).reshape(-1, 3)
     # only triangles flipped now or not clearly with the source faces their corners lie on are tested
-    cos = np.einsum("kd,kjd->kj", nrm, gather(source_normals, cf.reshape(-1, 3))).min(axis=1)
+    cos = corner_min(np.einsum("kd,kjd->kj", nrm, gather(source_normals, cf.reshape(-1, 3))))
     flip = np.zeros(len(nrm), dtype=bool)
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     # not those of candidates that fold the grid on the sphere (scored inf whatever they are)
@@ -328,7 +328,7 @@ def _alignment(pos, sface, source_normals) -> np.ndarray:
     """Cosine ``(...)`` of triangles with the nearest of their corners' source face normals
     (:func:`corner_cosines`; flat normals, and the best of the three: a triangle across a sharp crease,
     whose corners lie on both sides, is not counted as turned away)."""
-    return corner_cosines(pos, sface, source_normals).max(axis=-1)
+    return corner_max(corner_cosines(pos, sface, source_normals))
 
 
 def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings):
@@ -342,14 +342,14 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     nv, nc = move.shape
     least = _least_angle(t3)
     face_cos = corner_cosines(t3, cf, source_normals)
-    risk = face_cos.min(axis=-1) < 0
+    risk = corner_min(face_cos) < 0
     thin = least < MIN_ANGLE_DEG
     # % of the diagonal
-    sag = pct * np.abs(np.einsum("cpjd,cpjd->cpj", (corner_sum(t3) / 3)[:, :, None, :] - gather(plane_points, cf),
-                                 gather(source_normals, cf))).min(axis=-1)
+    sag = pct * corner_min(np.abs(np.einsum("cpjd,cpjd->cpj", (corner_sum(t3) / 3)[:, :, None, :] - gather(plane_points, cf),
+                                            gather(source_normals, cf))))
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     score = np.where(per(fold) > 0, np.inf, 1e4 * per(risk) + 1e2 * per(thin)
-                     + np.round(ALIGN_WEIGHT * per(np.maximum(0.0, ALIGN_COS - face_cos.max(axis=-1)))
+                     + np.round(ALIGN_WEIGHT * per(np.maximum(0.0, ALIGN_COS - corner_max(face_cos)))
                                 + SAG_WEIGHT * per(sag) + move, 6))
     return cands, placed, score
 
@@ -360,15 +360,14 @@ def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndar
     the edge's two faces: a point on a crease belongs to both facets."""
     cos = np.einsum("...d,...jd->...j", nrm, gather(source_normals, cface))
     flat_cos, flat_face = cos.reshape(-1, 3), cface.reshape(-1, 3)
-    flat_nrm, flat_bary = nrm.reshape(-1, 3), cbary.reshape(-1, 3, 3)
-    for k in range(3):
-        # (only the corners on an edge: few)
-        tri, corner = np.nonzero(flat_bary[:, :, k] <= EDGE_BARY)
-        other = across[flat_face[tri, corner], (k + 1) % 3]          # the face across the edge opposite corner k
-        keep = other >= 0
-        tri, corner, other = tri[keep], corner[keep], other[keep]
-        flat_cos[tri, corner] = np.maximum(flat_cos[tri, corner],
-                                           np.einsum("id,id->i", flat_nrm[tri], source_normals[other]))
+    flat_nrm = nrm.reshape(-1, 3)
+    # (only the corners on an edge, few, found at once: barycentric k of corner ``corner`` of triangle ``tri``)
+    tri, corner, k = np.nonzero(cbary.reshape(-1, 3, 3) <= EDGE_BARY)
+    other = across[flat_face[tri, corner], (k + 1) % 3]              # the face across the edge opposite corner k
+    keep = other >= 0
+    tri, corner, other = tri[keep], corner[keep], other[keep]
+    # (a corner at a vertex is on two edges: the best of both, in any order)
+    np.maximum.at(flat_cos, (tri, corner), np.einsum("id,id->i", gather(flat_nrm, tri), gather(source_normals, other)))
     return cos
 
 
@@ -389,7 +388,7 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
     nv, nc = move.shape
     least = _least_angle(t3)
     best = _corner_cosines_either(_normals(t3), cf, cb, source_normals, across)
-    risk = best.min(axis=-1) < 0
+    risk = corner_min(best) < 0
     thin = least < MIN_ANGLE_DEG
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     far = move > CREASE_REACH

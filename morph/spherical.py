@@ -198,6 +198,17 @@ def corner_sum(t: np.ndarray) -> np.ndarray:
     return t[..., 0, :] + t[..., 1, :] + t[..., 2, :]
 
 
+def corner_min(x: np.ndarray) -> np.ndarray:
+    """``x.min(axis=-1)`` of ``x (..., 3)``, the same values, without NumPy's slow reduction along an axis
+    of three."""
+    return np.minimum(np.minimum(x[..., 0], x[..., 1]), x[..., 2])
+
+
+def corner_max(x: np.ndarray) -> np.ndarray:
+    """``x.max(axis=-1)`` of ``x (..., 3)`` (as :func:`corner_min`)."""
+    return np.maximum(np.maximum(x[..., 0], x[..., 1]), x[..., 2])
+
+
 def scatter_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """``out (n,)`` or ``(n, d)`` with ``values (k,)`` or ``(k, d)`` summed at ``index (k,)``: what
     ``np.add.at`` into zeros gives, bit for bit (the same sums in the same order), about 9 times faster

@@ -72,7 +72,7 @@ def test_scatter_sum_is_add_at_bit_for_bit():
 def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     # the refinement's lattices are compared bit for bit across speed-ups (md5): these kernels promise it
     from morph.report import min_angles, triangle_angles
-    from morph.spherical import _in_triangle, _in_triangles, corner_sum
+    from morph.spherical import _in_triangle, _in_triangles, corner_max, corner_min, corner_sum, gather
 
     rng = np.random.default_rng(11)
     points = rng.normal(size=(3000, 3)) * 10.0 ** rng.uniform(-3, 3, size=(3000, 1))
@@ -89,6 +89,11 @@ def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
         by_corner.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
     assert np.array_equal(triangle_angles(points, faces), np.stack(by_corner, axis=1), equal_nan=True)
     assert np.array_equal(corner_sum(t), t.sum(axis=1)) and np.array_equal(corner_sum(t) / 3, t.mean(axis=1))
+    cos = np.einsum("kjd,kjd->kj", t, t[:, ::-1]) - 1.0
+    cos[:3] = np.nan
+    assert np.array_equal(corner_min(cos), cos.min(axis=-1), equal_nan=True)
+    assert np.array_equal(corner_max(cos), cos.max(axis=-1), equal_nan=True)
+    assert np.array_equal(gather(points, faces), points[faces])
     # one candidate face per direction, inside or not (clamped)
     sphere = trimesh.creation.icosphere(subdivisions=2)
     s, f = normalise(np.asarray(sphere.vertices, dtype=float)), np.asarray(sphere.faces)
