@@ -32,7 +32,7 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import MorphInputError
-from .spherical import scatter_sum
+from .spherical import gather, scatter_sum
 
 MIN_ROWS, MAX_ROWS = 2, 4096
 MIN_COLS, MAX_COLS = 3, 8192
@@ -249,7 +249,7 @@ def face_incidence(faces: np.ndarray, n: int):
 
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals ``(n, 3)`` of a triangle mesh."""
-    tri = points[faces]
+    tri = gather(points, faces)
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n = scatter_sum(faces.T.ravel(), np.tile(fn, (3, 1)), len(points))    # (corner 0 of every face first, ...)
     length = np.linalg.norm(n, axis=1, keepdims=True)

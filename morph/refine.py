@@ -403,7 +403,7 @@ def _cap_score(placed: tuple, faces: np.ndarray, mesh) -> tuple[int, int]:
     facing away from one of their corners' source faces (the flip repair's risk test), and those with
     an angle under its ``MIN_ANGLE_DEG``."""
     pos, sface = placed[0], placed[1]
-    away = (corner_cosines(pos[faces], sface[faces], mesh.face_normals()) < 0).any(axis=1)
+    away = (corner_cosines(spherical.gather(pos, faces), spherical.gather(sface, faces), mesh.face_normals()) < 0).any(axis=1)
     return int(away.sum()), int((min_angles(pos, faces) < MIN_ANGLE_DEG).sum())
 
 

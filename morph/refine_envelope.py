@@ -45,7 +45,7 @@ import numpy as np
 from .attributes import attributes_at
 from .closest import ClosestPointIndex, sample_surface
 from .lattice import STATUS_REFINED, Lattice, lattice_edges, lattice_faces, lattice_graph, vertex_normals
-from .spherical import scatter_sum
+from .spherical import gather, scatter_sum
 
 #: stiffness schedule of the membrane term (relative to the data weight), two solves each
 SCHEDULE = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)
@@ -79,7 +79,7 @@ def _neighbour_mean(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
 
 def _flipped(v, faces, sn, tree_s):
     """Faces whose normal opposes the source normal at the nearest sample of their centroid."""
-    t = v[faces]
+    t = gather(v, faces)
     n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     _, j = tree_s.query(t.mean(axis=1))
     # clearly folded only (cosine below -0.2): a near-zero test would make the result chaotic

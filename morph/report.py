@@ -58,7 +58,7 @@ def least_angles(t: np.ndarray) -> np.ndarray:
 def degenerate_faces(points: np.ndarray, faces: np.ndarray, diagonal: float) -> np.ndarray:
     """Mask ``(m,)`` of degenerate triangles: area below 1e-12 of the squared diagonal or an angle
     below 1e-3 degrees."""
-    t = points[faces]
+    t = gather(points, faces)
     area = 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
     return (area <= 1e-12 * diagonal ** 2) | (min_angles(points, faces) < 1e-3)
 
@@ -67,7 +67,7 @@ def face_quality(points: np.ndarray, faces: np.ndarray, diagonal: float,
                  src_index: ClosestPointIndex | None = None, source: SourceMesh | None = None) -> dict:
     """Degenerate / flipped counts and minimum-angle statistics of a triangle mesh; flipped (module doc)
     where ``source`` (with its closest-point index ``src_index``) is given."""
-    t = points[faces]
+    t = gather(points, faces)
     cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     ang = min_angles(points, faces)
     degenerate = degenerate_faces(points, faces, diagonal)
@@ -98,7 +98,7 @@ def surface_comparison(mesh: SourceMesh, points: np.ndarray, faces: np.ndarray,
     src_index = src_index or ClosestPointIndex(mesh.vertices, mesh.faces)
     lat_index = ClosestPointIndex(points, faces)
     src_fn = mesh.face_normals()
-    lat = points[faces]
+    lat = gather(points, faces)
     lat_fn = np.cross(lat[:, 1] - lat[:, 0], lat[:, 2] - lat[:, 0])
     lat_fn /= np.maximum(np.linalg.norm(lat_fn, axis=1, keepdims=True), 1e-300)
     valid = mesh.face_areas() > 0

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .spherical import cross, normalise
+from .spherical import cross, gather, normalise
 
 #: the weight of the inverse map's stretch in the energy (module doc; with 1, 2, 3 and 4 Male_Casual's
 #: flipped triangles are 88, 57, 41 and 36, its normals 16-16.5 degrees; with 5 Triceratops' Hausdorff
@@ -75,7 +75,7 @@ class StretchEnergy:
 
     def __init__(self, v: np.ndarray, f: np.ndarray, weight: np.ndarray | None = None):
         self.f = f
-        t = v[f]
+        t = gather(v, f)
         self.l2 = np.stack([((t[:, (k + 2) % 3] - t[:, (k + 1) % 3]) ** 2).sum(axis=1) for k in range(3)], axis=1)
         area = 0.5 * np.linalg.norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
         self.l2 /= area.sum() / (4 * np.pi)      # (so that a map preserving areas and angles has stretch 1)
