@@ -45,7 +45,7 @@ import numpy as np
 from .attributes import attributes_at
 from .closest import ClosestPointIndex, sample_surface
 from .lattice import STATUS_REFINED, Lattice, lattice_edges, lattice_faces, lattice_graph, vertex_normals
-from .spherical import gather, scatter_sum
+from .spherical import corner_sum, cross, gather, row_norm, scatter_sum
 
 #: stiffness schedule of the membrane term (relative to the data weight), two solves each
 SCHEDULE = (30.0, 10.0, 3.0, 1.0, 0.3, 0.1)
@@ -72,7 +72,7 @@ def _first_compatible(cand_normals: np.ndarray, normals: np.ndarray) -> np.ndarr
 
 def _neighbour_mean(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """Mean of each point's neighbours on the lattice graph ``(n, 3)``."""
-    acc = scatter_sum(edges.T.ravel(), np.concatenate([points[edges[:, 1]], points[edges[:, 0]]]), len(points))
+    acc = scatter_sum(edges.T.ravel(), np.concatenate([gather(points, edges[:, 1]), gather(points, edges[:, 0])]), len(points))
     deg = np.bincount(edges.ravel(), minlength=len(points))[:, None]
     return acc / np.maximum(deg, 1)
 
@@ -80,11 +80,11 @@ def _neighbour_mean(points: np.ndarray, edges: np.ndarray) -> np.ndarray:
 def _flipped(v, faces, sn, tree_s):
     """Faces whose normal opposes the source normal at the nearest sample of their centroid."""
     t = gather(v, faces)
-    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    _, j = tree_s.query(t.mean(axis=1))
+    n = cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    _, j = tree_s.query(corner_sum(t) / 3)
     # clearly folded only (cosine below -0.2): a near-zero test would make the result chaotic
-    length = np.maximum(np.linalg.norm(n, axis=1), 1e-300)
-    return np.einsum("ij,ij->i", n, sn[j]) / length < -0.2
+    length = np.maximum(row_norm(n), 1e-300)
+    return np.einsum("ij,ij->i", n, gather(sn, j)) / length < -0.2
 
 
 def _untangle(v, faces, edges, sn, tree_s, passes: int):
@@ -143,11 +143,12 @@ def refine_envelope(mesh, lattice: Lattice, settings, closest: ClosestPointIndex
         ln = vertex_normals(v, faces)
         # lattice -> source: nearest compatible sample, onto its tangent plane
         _, cs = tree_s.query(v, k=CANDIDATES)
-        j = cs[np.arange(n), np.maximum(_first_compatible(sn[cs], ln), 0)]
-        proj = v - sn[j] * np.einsum("ij,ij->i", v - pts[j], sn[j])[:, None]
+        j = cs[np.arange(n), np.maximum(_first_compatible(gather(sn, cs), ln), 0)]
+        snj = gather(sn, j)
+        proj = v - snj * np.einsum("ij,ij->i", v - gather(pts, j), snj)[:, None]
         # source -> lattice: samples to the nearest compatible lattice point; cell centroids
         _, cand = cKDTree(v).query(pts, k=CANDIDATES)
-        first = _first_compatible(ln[cand], sn)
+        first = _first_compatible(gather(ln, cand), sn)
         has = first >= 0
         owner = cand[np.flatnonzero(has), first[has]]
         w = weight[has]
