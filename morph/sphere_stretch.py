@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .spherical import cross, gather, normalise
+from .spherical import cross, dot3, gather, normalise, row_norm
 
 #: the weight of the inverse map's stretch in the energy (module doc; with 1, 2, 3 and 4 Male_Casual's
 #: flipped triangles are 88, 57, 41 and 36, its normals 16-16.5 degrees; with 5 Triceratops' Hausdorff
@@ -120,10 +120,9 @@ def _star_energy(x, b, c, bc, l2, w):
     where the face is folded. Also returns ``(n, det, num)`` for the gradient. (``x`` may have leading
     axes more: several trial positions of every corner at once.)"""
     n = cross(b - x, c - x)
-    det = (x * bc).sum(axis=-1)
-    num = (l2[:, 0] * ((b - x) * (c - x)).sum(axis=-1) + l2[:, 1] * ((c - b) * (x - b)).sum(axis=-1)
-           + l2[:, 2] * ((x - c) * (b - c)).sum(axis=-1))
-    q = np.sqrt((n * n).sum(axis=-1)) * det
+    det = dot3(x, bc)
+    num = l2[:, 0] * dot3(b - x, c - x) + l2[:, 1] * dot3(c - b, x - b) + l2[:, 2] * dot3(x - c, b - c)
+    q = row_norm(n) * det
     ok = q > 1e-300
     return np.where(ok, w * num / np.where(ok, 2 * q, 1.0) + INVERSE_WEIGHT * num / (8 * w), np.inf), (n, det, num)
 
@@ -131,7 +130,7 @@ def _star_energy(x, b, c, bc, l2, w):
 def _star_gradient(x, b, c, bc, l2, w):
     """:func:`_star_energy` and its gradient by ``x`` per star face (where unfolded), and ``det(x, b, c)``."""
     e, (n, det, num) = _star_energy(x, b, c, bc, l2, w)
-    length = np.maximum(np.sqrt((n * n).sum(axis=1)), 1e-300)
+    length = np.maximum(row_norm(n), 1e-300)
     q = np.maximum(length * det, 1e-300)
     dnum = -l2[:, :1] * (b + c - 2 * x) + (l2[:, 1] - l2[:, 2])[:, None] * (c - b)
     dq = length[:, None] * bc + (det / length)[:, None] * cross(n, c - b)
@@ -157,23 +156,22 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
     shares = np.asarray(STEPS)
     for _ in range(sweeps):
         for st in stars:
-            x0 = s[st.ids]
-            x = x0[st.owner]
-            b, c = s[st.b], s[st.c]
+            x0 = gather(s, st.ids)
+            x = gather(x0, st.owner)
+            b, c = gather(s, st.b), gather(s, st.c)
             bc = cross(b, c)
             e, gf, det = _star_gradient(x, b, c, bc, st.l2, st.w)
             g = st.sums(gf)
-            g -= (g * x0).sum(axis=1)[:, None] * x0
+            g -= dot3(g, x0)[:, None] * x0
             mean = normalise(st.sums(b + c)) - x0
-            mean -= (mean * x0).sum(axis=1)[:, None] * x0
-            reach = st.sums(np.linalg.norm(b - x, axis=1) + np.linalg.norm(c - b, axis=1)
-                            + np.linalg.norm(x - c, axis=1)) / (3 * np.maximum(st.counts, 1))
+            mean -= dot3(mean, x0)[:, None] * x0
+            reach = st.sums(row_norm(b - x) + row_norm(c - b) + row_norm(x - c)) / (3 * np.maximum(st.counts, 1))
             best_e, best_x = st.sums(e), x0.copy()
             trials, moving = [], []
             for direction, cap in ((-g, 0.5 * reach), (mean, None)):
-                size = np.linalg.norm(direction, axis=1)
+                size = row_norm(direction)
                 unit = direction / np.maximum(size, 1e-300)[:, None]
-                rate = (unit[st.owner] * bc).sum(axis=1)
+                rate = dot3(gather(unit, st.owner), bc)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     fold = np.where(rate < 0, -det / rate, np.inf)
                 limit = np.full(len(st.ids), np.inf)
@@ -184,7 +182,7 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
                 moving.append(size > 1e-300)
             # the energies of both directions' steps at once, then taken in order (the lowest wins)
             ys = np.concatenate(trials)
-            eys = np.bincount(st.trial_owner, weights=_star_energy(ys[:, st.owner], b, c, bc, st.l2, st.w)[0].ravel(),
+            eys = np.bincount(st.trial_owner, weights=_star_energy(np.take(ys, st.owner, axis=1), b, c, bc, st.l2, st.w)[0].ravel(),
                               minlength=ys.shape[0] * ys.shape[1]).reshape(ys.shape[:2])
             for k, (y, ey) in enumerate(zip(ys, eys)):
                 better = (ey < best_e) & moving[k // len(STEPS)]

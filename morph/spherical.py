@@ -198,6 +198,13 @@ def corner_sum(t: np.ndarray) -> np.ndarray:
     return t[..., 0, :] + t[..., 1, :] + t[..., 2, :]
 
 
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(a * b).sum(axis=-1)`` of vectors ``(..., 3)``: the same sums in the same order, so the same
+    values (NumPy's start from +0, so where all three products are -0 its sum is +0 and this one -0),
+    without the slow reduction along an axis of three."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
 def corner_min(x: np.ndarray) -> np.ndarray:
     """``x.min(axis=-1)`` of ``x (..., 3)``, the same values, without NumPy's slow reduction along an axis
     of three."""

@@ -72,7 +72,7 @@ def test_scatter_sum_is_add_at_bit_for_bit():
 def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     # the refinement's lattices are compared bit for bit across speed-ups (md5): these kernels promise it
     from morph.report import min_angles, triangle_angles
-    from morph.spherical import _in_triangle, _in_triangles, corner_max, corner_min, corner_sum, gather
+    from morph.spherical import _in_triangle, _in_triangles, corner_max, corner_min, corner_sum, dot3, gather
 
     rng = np.random.default_rng(11)
     points = rng.normal(size=(3000, 3)) * 10.0 ** rng.uniform(-3, 3, size=(3000, 1))
@@ -94,6 +94,7 @@ def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     assert np.array_equal(corner_min(cos), cos.min(axis=-1), equal_nan=True)
     assert np.array_equal(corner_max(cos), cos.max(axis=-1), equal_nan=True)
     assert np.array_equal(gather(points, faces), points[faces])
+    assert np.array_equal(dot3(t, t[:, ::-1]), (t * t[:, ::-1]).sum(axis=-1))
     # one candidate face per direction, inside or not (clamped)
     sphere = trimesh.creation.icosphere(subdivisions=2)
     s, f = normalise(np.asarray(sphere.vertices, dtype=float)), np.asarray(sphere.faces)
