@@ -374,7 +374,8 @@ def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndar
 def _crease_deviation(cos: np.ndarray) -> np.ndarray:
     """A triangle's deviation from the facets its corners lie on, from its corners' cosines ``(..., 3)``
     of :func:`_corner_cosines_either`: their shortfalls from 1, summed (0 for a triangle within one facet)."""
-    return (1.0 - cos).sum(axis=-1)
+    short = 1.0 - cos
+    return short[..., 0] + short[..., 1] + short[..., 2]     # (the sum along the axis, without the slow reduction)
 
 
 def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings,
