@@ -171,8 +171,9 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     mean, rings in the tangent plane; or no move and the directions ``given (v, c - 1, 3)``), their
     placement, each corner's move in grid spacings ``(v, c)``, and their incident triangles with the
     corner moved to each candidate: ``slot (pairs,)`` (which corner), the triangles ``tri (pairs, 3)``,
-    and per candidate ``(c, pairs, 3, ...)`` the corners' positions, source faces and barycentrics; last, whether each candidate triangle folds the grid on the sphere ``(c, pairs)``
-    (a candidate with one that does is not placed: it keeps the corner's placement). ``placed``, with
+    and per candidate ``(c, pairs, 3, ...)`` the corners' positions, source faces and barycentrics; last,
+    whether each candidate triangle folds the grid on the sphere ``(c, pairs)`` (a candidate with one
+    that does is not placed: it keeps the corner's placement). ``placed``, with
     ``given``: the given candidates' placements known so far, per lattice point ``(known (n, c - 1),
     positions, source faces, barycentrics)``, used where known and filled in where placed here (the
     crease round's snaps stay the same until their corner moves: Duck places 58% of them again)."""

@@ -102,16 +102,12 @@ class SourceMesh:
         """For :meth:`normals_at`, computed once: the face normals, the face across the edge opposite
         each corner on the welded mesh ``(m, 3)`` (-1 where not exactly one), and the welded vertices'
         angle-weighted normals."""
-        from .spherical import face_across, scatter_sum
+        from .spherical import face_across, gather, interior_cosines, scatter_sum
 
         wv, wf = self.welded
         fn = self.face_normals()
-        tri = wv[wf]
-        weighted = []
-        for k in range(3):
-            a, b = tri[:, (k + 1) % 3] - tri[:, k], tri[:, (k + 2) % 3] - tri[:, k]
-            cos = np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
-            weighted.append(np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * fn)
+        # each face's normal weighted by its angle at each corner
+        weighted = [np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * fn for cos in interior_cosines(gather(wv, wf))]
         vn = scatter_sum(wf.T.ravel(), np.concatenate(weighted), len(wv))   # (corner 0 of every face first, ...)
         vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
         return fn, face_across(wf), vn

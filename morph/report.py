@@ -22,25 +22,14 @@ import numpy as np
 from .closest import ClosestPointIndex, sample_surface
 from .lattice import CASE_NAMES, STATUS_NAMES, Lattice
 from .mesh_io import SourceMesh, topology
-from .spherical import gather, row_norm
+from .spherical import gather, interior_cosines
 
 SAMPLES = 20000
 
 
-def _corner_cosines(t: np.ndarray) -> list[np.ndarray]:
-    """Cosines of the interior angles at corners 0, 1 and 2 ``[(m,)] * 3`` of triangles ``t (m, 3, 3)``,
-    from the three edge vectors and their lengths taken once (corner ``i`` between edge ``i``, which
-    leaves it, and edge ``i - 1`` reversed: the same products and sums, bit for bit, as from the two
-    vectors out of each corner)."""
-    edge = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]     # edge i leaves corner i
-    length = [row_norm(e) for e in edge]
-    return [-np.einsum("ij,ij->i", edge[i], edge[i - 1]) / np.maximum(length[i] * length[i - 1], 1e-300)
-            for i in range(3)]
-
-
 def triangle_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Interior angles ``(m, 3)`` in degrees."""
-    return np.stack([np.degrees(np.arccos(np.clip(c, -1, 1))) for c in _corner_cosines(gather(points, faces))], axis=1)
+    return np.stack([np.degrees(np.arccos(np.clip(c, -1, 1))) for c in interior_cosines(gather(points, faces))], axis=1)
 
 
 def min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -51,7 +40,7 @@ def min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def least_angles(t: np.ndarray) -> np.ndarray:
     """:func:`min_angles` of triangles given by their corners ``t (m, 3, 3)``."""
-    c0, c1, c2 = _corner_cosines(t)
+    c0, c1, c2 = interior_cosines(t)
     return np.degrees(np.arccos(np.clip(np.maximum(np.maximum(c0, c1), c2), -1, 1)))
 
 

@@ -192,6 +192,17 @@ def gather(a: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.take(a, index, axis=0)
 
 
+def interior_cosines(t: np.ndarray) -> list[np.ndarray]:
+    """Cosines of the interior angles at corners 0, 1 and 2 ``[(m,)] * 3`` of triangles ``t (m, 3, 3)``,
+    from the three edge vectors and their lengths taken once (corner ``i`` between edge ``i``, which
+    leaves it, and edge ``i - 1`` reversed: the same products and sums, bit for bit, as from the two
+    vectors out of each corner)."""
+    edge = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]     # edge i leaves corner i
+    length = [row_norm(e) for e in edge]
+    return [-np.einsum("ij,ij->i", edge[i], edge[i - 1]) / np.maximum(length[i] * length[i - 1], 1e-300)
+            for i in range(3)]
+
+
 def corner_sum(t: np.ndarray) -> np.ndarray:
     """``t.sum(axis=-2)`` of triangles' corners ``t (..., 3, d)``, bit for bit (the same sums in the same
     order), without NumPy's slow reduction along an axis of three; ``/ 3`` gives ``t.mean(axis=-2)``."""
@@ -443,34 +454,20 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
 def _in_triangles(s, f, queries, cand):
     """For each query, the first candidate face ``cand (q, k)`` of the map ``s`` that contains it (central
     projection onto the face's plane) with its barycentrics, and whether one did; where none did, the
-    first candidate (the nearest centre) with its barycentrics clamped."""
-    t = gather(s, gather(f, cand))                     # (q, k, 3 corners, 3)
-    u = queries[:, None, :]
-    e1, e2 = t[:, :, 1] - t[:, :, 0], t[:, :, 2] - t[:, :, 0]
-    nrm = cross(e1, e2)
-    denom = np.einsum("qkd,qkd->qk", nrm, np.broadcast_to(u, nrm.shape))
-    lam = np.einsum("qkd,qkd->qk", nrm, t[:, :, 0]) / np.where(np.abs(denom) > 1e-300, denom, 1e-300)
-    p = lam[..., None] * u - t[:, :, 0]
-    d00, d01, d11 = (np.einsum("qkd,qkd->qk", e1, e1), np.einsum("qkd,qkd->qk", e1, e2),
-                     np.einsum("qkd,qkd->qk", e2, e2))
-    d20, d21 = np.einsum("qkd,qkd->qk", p, e1), np.einsum("qkd,qkd->qk", p, e2)
-    det = np.maximum(d00 * d11 - d01 * d01, 1e-300)
-    b1 = (d11 * d20 - d01 * d21) / det
-    b2 = (d00 * d21 - d01 * d20) / det
-    b = np.stack([1 - b1 - b2, b1, b2], -1)
-    inside = (b >= -1e-9).all(axis=-1) & (denom > 0)
+    first candidate (the nearest centre) with its barycentrics clamped. (:func:`_in_triangle` of every
+    candidate, each query repeated.)"""
+    q, k = cand.shape
+    _, bary, inside = _in_triangle(s, f, np.repeat(queries, k, axis=0), cand.ravel())
+    inside = inside.reshape(q, k)
     ok = inside.any(axis=1)
     pick = np.where(ok, np.argmax(inside, axis=1), 0)
-    r = np.arange(len(cand))
-    out = b[r, pick]
-    clamped = np.clip(out, 0, None)
-    clamped /= np.maximum(clamped.sum(axis=1, keepdims=True), 1e-300)
-    return cand[r, pick], np.where(ok[:, None], out, clamped), ok
+    r = np.arange(q)
+    return cand[r, pick], bary.reshape(q, k, 3)[r, pick], ok
 
 
 def _in_triangle(s, f, queries, face):
-    """:func:`_in_triangles` with one candidate face per query ``face (q,)``, bit for bit (the same sums
-    and quotients on flat arrays: a third faster)."""
+    """Whether each query lies in its candidate face ``face (q,)`` of the map ``s`` (central projection
+    onto the face's plane): ``(face, barycentrics, inside)``, the barycentrics clamped where not."""
     t = gather(s, gather(f, face))
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
     e1, e2 = b - a, c - a
@@ -590,8 +587,9 @@ def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=N
         if not len(todo):
             break
         if kk == 0:    # a walk from the nearest centre's face
-            _, near = tree.query(gather(queries, todo), k=1)
-            wf, hit = _walk(s, f, gather(queries, todo), np.atleast_1d(near))
+            left = gather(queries, todo)
+            _, near = tree.query(left, k=1)
+            wf, hit = _walk(s, f, left, np.atleast_1d(near))
             if hit.any():
                 fc, bc, ok = _in_triangle(s, f, gather(queries, todo[hit]), wf[hit])
                 idx = todo[hit][ok]

@@ -103,6 +103,15 @@ def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     want, got = _in_triangles(s, f, q, face[:, None]), _in_triangle(s, f, q, face)
     assert 0.2 < want[2].mean() < 0.9
     assert all(np.array_equal(a, b) for a, b in zip(want, got))
+    # several candidates: the first that contains the query, else the first one clamped
+    cand = np.stack([rng.integers(0, len(f), size=4000), face, rng.integers(0, len(f), size=4000)], axis=1)
+    picked, bary, ok = _in_triangles(s, f, q, cand)
+    columns = [_in_triangle(s, f, q, cand[:, j]) for j in range(3)]
+    first = np.argmax(np.stack([c[2] for c in columns], axis=1), axis=1)
+    np.testing.assert_array_equal(ok, np.any([c[2] for c in columns], axis=0))
+    j = np.where(ok, first, 0)
+    np.testing.assert_array_equal(picked, cand[np.arange(4000), j])
+    np.testing.assert_array_equal(bary, np.stack([c[1] for c in columns], axis=1)[np.arange(4000), j])
 
 
 def test_the_stiffness_matrix_filled_in_through_its_pattern_is_scipys():
