@@ -1,7 +1,7 @@
 """Spherical parametrization of a closed genus-0 triangle mesh (the refinement's map, see
 :mod:`morph.refine`).
 
-Three steps, each a standard method, in NumPy/SciPy:
+Three steps, each a standard method, in NumPy/SciPy (the sparse systems by QDLDL's LDL^T, :func:`_solver`):
 
 1. **Conformalized mean-curvature flow** (Kazhdan, Solomon and Ben-Chen 2012, "Can mean-curvature flow
    be modified to be non-singular?"): ``(M_k + dt K_0) x_{k+1} = M_k x_k`` with the cotangent stiffness
@@ -146,8 +146,62 @@ def _stiffness_pattern(f: np.ndarray, n: int) -> _StiffnessPattern | None:
     return hit if hit.usable else None
 
 
+class _Factor:
+    """A sparse LDL^T factorisation (QDLDL, with its AMD ordering) that is refactored in place for a new
+    matrix with the same pattern. The map solves 10 to 40 systems on one mesh's pattern (the flow's
+    ``M + dt K_0``, the equalisation's ``K + eps M``): the ordering and the symbolic analysis are done once,
+    and each later matrix costs only its numeric factorisation (a quarter of SuperLU's time on a 9k system)."""
+
+    def __init__(self, upper):
+        import qdldl
+
+        self.key = _pattern_key(upper)
+        self.ldl = qdldl.Solver(upper, upper=True)
+
+    def refactor(self, upper):
+        self.ldl.update(upper, upper=True)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        if rhs.ndim == 1:
+            return self.ldl.solve(rhs)
+        return np.stack([self.ldl.solve(np.ascontiguousarray(rhs[:, j])) for j in range(rhs.shape[1])], axis=1)
+
+
+def _pattern_key(upper) -> tuple:
+    return upper.shape[0], upper.nnz, hash(upper.indptr.tobytes()), hash(upper.indices.tobytes())
+
+
+_FACTORS = None     # threading.local(): each thread's last _Factor (threads fit meshes side by side)
+
+
 def _solver(matrix):
-    """A direct solver of a symmetric positive-definite sparse system (SuperLU in symmetric mode)."""
+    """A direct solver of a symmetric positive-definite sparse system: ``solve(rhs)`` for ``rhs (n,)`` or
+    ``(n, k)``, valid until the next call on the same thread. The factorisation of the last pattern seen on
+    this thread is refactored in place (:class:`_Factor`); a system QDLDL cannot factor (a zero pivot) goes
+    to SuperLU in symmetric mode."""
+    global _FACTORS
+    import threading
+
+    from scipy.sparse import triu
+
+    if _FACTORS is None:
+        _FACTORS = threading.local()
+    upper = triu(matrix, format="csc")
+    upper.sort_indices()
+    factor = getattr(_FACTORS, "factor", None)
+    try:
+        if factor is not None and factor.key == _pattern_key(upper):
+            factor.refactor(upper)
+        else:
+            factor = _FACTORS.factor = None     # (the old one freed before the new one is built)
+            factor = _FACTORS.factor = _Factor(upper)
+    except (RuntimeError, ValueError):
+        _FACTORS.factor = None
+        return _superlu(matrix)
+    return factor.solve
+
+
+def _superlu(matrix):
     from scipy.sparse.linalg import splu
 
     return splu(matrix.tocsc(), permc_spec="MMD_AT_PLUS_A", options={"SymmetricMode": True}).solve

@@ -139,3 +139,43 @@ def test_the_stiffness_matrix_filled_in_through_its_pattern_is_scipys():
         got, _ = cot_stiffness(v, f, clip, lo)
         assert np.array_equal(got.indptr, want.indptr) and np.array_equal(got.indices, want.indices)
         assert np.array_equal(got.data, want.data)
+
+
+def test_the_map_solver_refactors_one_pattern_and_solves_like_superlu():
+    """The map's direct solver: the cached LDL^T factor, refactored for a new matrix of the same pattern,
+    solves like SuperLU; a new pattern gets a new factor; a matrix with a zero pivot still gets solved
+    (SuperLU), and each thread has its own factor."""
+    import threading
+
+    from scipy.sparse import diags
+    from scipy.sparse.linalg import spsolve
+
+    from morph import spherical
+    from morph.spherical import _solver, cot_stiffness, vertex_mass
+
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    f = np.asarray(ico.faces)
+    rng = np.random.default_rng(3)
+    rhs = rng.normal(size=(len(ico.vertices), 3))
+    factors = []
+    for scale in ([1.0, 2.0, 0.5], [1.5, 1.0, 1.0], [0.7, 1.0, 3.0]):
+        v = np.asarray(ico.vertices) * scale
+        k, area = cot_stiffness(v, f)
+        a = (diags(vertex_mass(f, area, len(v))) + 0.2 * k).tocsc()
+        x = _solver(a)(rhs)
+        factors.append(spherical._FACTORS.factor)
+        np.testing.assert_allclose(x, spsolve(a, rhs), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(a @ x[:, 0], rhs[:, 0], atol=1e-10)
+    assert factors[0] is factors[1] is factors[2]          # refactored in place, not rebuilt
+    small = (diags(np.arange(1.0, 5.0)) + 0.0).tocsc()     # another pattern: another factor
+    np.testing.assert_allclose(_solver(small)(np.ones(4)), 1 / np.arange(1.0, 5.0))
+    assert spherical._FACTORS.factor is not factors[0]
+    seen = []
+    worker = threading.Thread(target=lambda: (_solver(small)(np.ones(4)), seen.append(spherical._FACTORS.factor)))
+    worker.start()
+    worker.join()
+    assert seen[0] is not None and seen[0] is not spherical._FACTORS.factor
+    from scipy.sparse import csc_matrix
+    zero_pivot = csc_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))     # (LDL^T without pivoting stops at 0)
+    np.testing.assert_allclose(_solver(zero_pivot)(np.array([2.0, 3.0])), [3.0, 2.0])
+    assert spherical._FACTORS.factor is None                        # (SuperLU solved it)
