@@ -59,7 +59,7 @@ from __future__ import annotations
 import numpy as np
 
 from .report import least_angles, min_angles
-from .spherical import corner_max, corner_min, corner_sum, cross, face_across, gather, row_norm, sphere_flips
+from .spherical import corner_max, corner_min, corner_sum, cross, csr_rows, face_across, gather, row_norm, sphere_flips
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -158,9 +158,8 @@ def flipped_faces(placed: tuple, faces: np.ndarray, closest, mesh) -> np.ndarray
 
 def _grid_spacing(verts, q, adj) -> np.ndarray:
     """The mean distance on the sphere ``(v,)`` of the points ``verts`` from their grid neighbours."""
-    count = adj.indptr[verts + 1] - adj.indptr[verts]
+    count, nbrs = csr_rows(adj, verts)
     owner = np.repeat(np.arange(len(verts)), count)
-    nbrs = adj.indices[np.repeat(adj.indptr[verts], count) + np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)]
     return np.bincount(owner, weights=row_norm(gather(q, nbrs) - gather(q, verts[owner])),
                        minlength=len(verts)) / np.maximum(count, 1)
 
@@ -198,9 +197,9 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     cands /= row_norm(cands)[..., None]
     nv, nc = cands.shape[:2]
     # every (corner, incident triangle) pair, with the corner moved to each candidate
-    sub = incidence[verts]
-    slot = np.repeat(np.arange(nv), np.diff(sub.indptr))              # (pairs,)
-    tri = faces[sub.indices]                                          # (pairs, 3)
+    count, around = csr_rows(incidence, verts)
+    slot = np.repeat(np.arange(nv), count)                            # (pairs,)
+    tri = gather(faces, around)                                       # (pairs, 3)
     rows, cols = np.nonzero(tri == verts[slot][:, None])
     # per candidate, each triangle's corners: its own, or the candidate's for the corner that moves
     # (row ``n + corner * nc + candidate`` of the current values followed by the candidates')
@@ -235,7 +234,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
             known[verts[gr], gc - 1] = True
     cface, cbary = cface.ravel(), cbary.reshape(-1, 3)
     move = row_norm(cands - qv[:, None, :]) / np.maximum(spacing, 1e-300)[:, None]
-    return (cands, (cpos, cface, cbary), move, slot, sub.indices,
+    return (cands, (cpos, cface, cbary), move, slot, around,
             moved(pos, cpos.reshape(-1, 3)), moved(sface, cface), moved(sbary, cbary), fold)
 
 
@@ -419,7 +418,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
 
     from scipy.sparse import coo_matrix
 
-    from .lattice import face_incidence, vertex_normals
+    from .lattice import face_incidence, faces_touching, vertex_normals
 
     crease = creases is not None
     align = align or crease      # (the crease round is an alignment round with its own candidates and score)
@@ -504,7 +503,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 settled[taken] = False
                 settled[adj[np.flatnonzero(taken)].indices] = False
                 # (the alignment round's flips: checked at the end)
-                refresh(np.unique(incidence[np.flatnonzero(taken)].indices), flips=not align)
+                refresh(faces_touching(faces, taken, n), flips=not align)
             c = count()
             if c < best_count:
                 best_count, stale = c, 0
@@ -557,7 +556,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     q0, pos0, sface0, sbary0, thin0 = q.copy(), pos.copy(), sface.copy(), sbary.copy(), thin.copy()
     p3 = run(bad, count, passes, scorer, wide=False, chunk=CHUNK * (4 if crease else 1), within=within)
     # the report's own test on the triangles the round moved: it may not leave one flipped or thin
-    touched = np.unique(incidence[np.flatnonzero(moved)].indices)
+    touched = faces_touching(faces, moved, n)
     # nor one farther from the source than it was, beyond the F-score's 0.5% of the diagonal
     # (with a margin, so that a rotated copy of the source undoes the same moves): ``far``; the tests
     # before the round are made only where they can decide (a face flipped now, or farther than the
@@ -588,7 +587,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         reverted += int(back.sum())
         q[back], pos[back], sface[back], sbary[back] = q0[back], pos0[back], sface0[back], sbary0[back]
         moved &= ~back
-        near = np.unique(incidence[np.flatnonzero(back)].indices)
+        near = faces_touching(faces, back, n)
         refresh(near, flips=True)
         # the report's tests again where a corner went back (all of them among the touched faces)
         now, dist[np.searchsorted(touched, near)] = _flipped_exact(pos, faces, near, closest, mesh.normals_at)

@@ -247,6 +247,16 @@ def face_incidence(faces: np.ndarray, n: int):
                       shape=(n, len(faces))).tocsr()
 
 
+def faces_touching(faces: np.ndarray, points: np.ndarray, n: int) -> np.ndarray:
+    """The faces ``(k,)``, ascending, with a corner among ``points`` (indices, or a mask over the ``n``
+    points): ``np.unique(face_incidence(faces, n)[points].indices)``, without SciPy's row slicing
+    (0.06 ms for 16k faces, whatever the number of points; the slicing took 0.05-3 ms)."""
+    mark = points if points.dtype == bool else np.zeros(n, dtype=bool)
+    if points.dtype != bool:
+        mark[points] = True
+    return np.flatnonzero(mark[faces[:, 0]] | mark[faces[:, 1]] | mark[faces[:, 2]])
+
+
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted vertex normals ``(n, 3)`` of a triangle mesh."""
     tri = gather(points, faces)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from .report import min_angles
-from .lattice import face_incidence
+from .lattice import faces_touching
 from .spherical import adjacency, corner_sum, face_areas, gather, normalise, scatter_sum, sphere_flips
 
 
@@ -52,7 +52,6 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
     placed = tuple(x.copy() for x in placed)
     target = face_areas(reference, faces)
     deg = np.bincount(faces.ravel(), minlength=n).astype(np.float64)
-    incidence = face_incidence(faces, n)
     adj = adjacency(faces, n)
     thin = min_angles(placed[0], faces) < HOLD_MIN_ANGLE_DEG
     spreads, held = [], 0
@@ -89,7 +88,7 @@ def relax_density(q: np.ndarray, placed: tuple, faces: np.ndarray, place, densit
         free[changed] = True
         before = thin.copy()
         while len(changed):   # points whose move folds the grid or collapses a face stay where they were
-            touched = np.unique(incidence[changed].indices)
+            touched = faces_touching(faces, changed, n)
             thin[touched] = min_angles(new[0], faces[touched]) < HOLD_MIN_ANGLE_DEG
             worse = (thin[touched] & ~before[touched]) | sphere_flips(trial, faces[touched])
             back = np.zeros(n, dtype=bool)

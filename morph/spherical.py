@@ -375,6 +375,16 @@ def adjacency(f: np.ndarray, n: int):
     return (diags(1.0 / np.asarray(a.sum(axis=1)).ravel()) @ a).tocsr()
 
 
+def csr_rows(matrix, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The entries' count per row ``(r,)`` and their column indices, row after row, of the rows ``rows``
+    of a CSR matrix: ``np.diff(matrix[rows].indptr)`` and ``matrix[rows].indices``, without SciPy's row
+    slicing (its overhead is most of the time on a few rows)."""
+    start = matrix.indptr[rows]
+    count = matrix.indptr[rows + 1] - start
+    first = np.cumsum(count) - count            # (where each row starts in the output)
+    return count, matrix.indices[np.repeat(start - first, count) + np.arange(count.sum())]
+
+
 def dilate(adj, mask: np.ndarray, rings: int) -> np.ndarray:
     """``mask`` (per vertex) grown by ``rings`` rings of neighbours over the adjacency ``adj``."""
     mask = np.asarray(mask, dtype=bool)
