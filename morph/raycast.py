@@ -13,6 +13,7 @@ batch. The mesh is built in memory (no temporary files).
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -61,6 +62,7 @@ class MitsubaRayCaster:
         dr.eval()
         dr.sync_thread()
         self.build_ms = (time.perf_counter() - t0) * 1e3
+        self._lock = threading.Lock()     # (one batch at a time: the refinement places layouts on two threads)
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, maxt: np.ndarray | None = None) -> RayHits:
         mi = self._mi
@@ -71,15 +73,16 @@ class MitsubaRayCaster:
                        mi.Vector3f(*(np.ascontiguousarray(x) for x in d.T)))
         if maxt is not None:
             ray.maxt = mi.Float(np.asarray(maxt, dtype=np.float32))
-        pi = self.scene.ray_intersect_preliminary(ray)
-        hit = pi.is_valid()
-        # evaluate every output in one kernel launch (else each conversion re-traces the rays)
-        self._dr.eval(hit, pi.t, pi.prim_index, pi.prim_uv)
-        valid = np.array(hit, dtype=bool)
-        t = np.where(valid, np.array(pi.t, dtype=np.float64), np.inf)
-        face = np.where(valid, np.array(pi.prim_index, dtype=np.int64), -1)
-        with np.errstate(invalid="ignore"):  # prim_uv is undefined (may be NaN) on a miss
-            uv = np.nan_to_num(np.array(pi.prim_uv, dtype=np.float32).T.reshape(-1, 2).astype(np.float64))
+        with self._lock:
+            pi = self.scene.ray_intersect_preliminary(ray)
+            hit = pi.is_valid()
+            # evaluate every output in one kernel launch (else each conversion re-traces the rays)
+            self._dr.eval(hit, pi.t, pi.prim_index, pi.prim_uv)
+            valid = np.array(hit, dtype=bool)
+            t = np.where(valid, np.array(pi.t, dtype=np.float64), np.inf)
+            face = np.where(valid, np.array(pi.prim_index, dtype=np.int64), -1)
+            with np.errstate(invalid="ignore"):  # prim_uv is undefined (may be NaN) on a miss
+                uv = np.nan_to_num(np.array(pi.prim_uv, dtype=np.float32).T.reshape(-1, 2).astype(np.float64))
         bary = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
         bary[~valid] = 0.0
         return RayHits(t, face, bary)

@@ -629,24 +629,40 @@ def centre_tree(s: np.ndarray, f: np.ndarray):
     return cKDTree(normalise(corner_sum(gather(s, f)) / 3), balanced_tree=False, compact_nodes=False)
 
 
-def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=None):
+#: a hint face of :func:`locate` is taken where each barycentric of the query is larger than this: then no
+#: other face of an unfolded map holds it (the faces' own test allows -1e-9)
+HINT_MARGIN = 1e-6
+
+
+def locate(s: np.ndarray, f: np.ndarray, queries: np.ndarray, k: int = 8, tree=None, hint=None):
     """Source face ``(q,)`` and barycentrics ``(q, 3)`` of unit vectors ``queries`` on the spherical map
     ``s`` (central projection onto the triangles whose centres are nearest, then onto every triangle for
     the few queries none of those contains; the nearest candidate is clamped where no face contains
-    the query). ``tree``: :func:`centre_tree` of the map, where it is at hand."""
-    tree = tree if tree is not None else centre_tree(s, f)
+    the query). ``tree``: :func:`centre_tree` of the map, where it is at hand, or a function that returns
+    it (called only where a query is left for the search). ``hint (q,)``: a face
+    per query to test first (-1: none), e.g. the face a ray from the centre hits; where it contains the
+    query by more than ``HINT_MARGIN``, it is the answer: the search's (the one face of an unfolded map
+    that holds the query), with its barycentrics."""
     q = len(queries)
     face = np.full(q, -1, dtype=np.int64)
     bary = np.zeros((q, 3))
     todo = np.arange(q)
+    if hint is not None:     # (only inside by a margin: a query on an edge goes on to the search)
+        fc, bc, ok = _in_triangle(s, f, queries, np.maximum(hint, 0))
+        ok &= (hint >= 0) & (corner_min(bc) > HINT_MARGIN)
+        face[ok], bary[ok] = fc[ok], bc[ok]
+        todo = todo[~ok]
+        if not len(todo):
+            return face, bary
+    tree = tree() if callable(tree) else tree if tree is not None else centre_tree(s, f)
     # most queries lie in the face of the nearest centre: that face alone first (the first candidate
     # of the k nearest, so the answer is the same)
-    _, near = tree.query(queries, k=1)
-    near = np.atleast_1d(near)
-    fc, bc, ok = _in_triangle(s, f, queries, near)
-    face[ok], bary[ok] = fc[ok], bc[ok]
+    left = queries if len(todo) == q else gather(queries, todo)
+    _, near = tree.query(left, k=1)
+    fc, bc, ok = _in_triangle(s, f, left, np.atleast_1d(near))
+    face[todo[ok]], bary[todo[ok]] = fc[ok], bc[ok]
+    missed = (fc[~ok], bc[~ok], ok[~ok])      # (the first of the k nearest, where it is this one)
     todo = todo[~ok]
-    missed = (fc[todo], bc[todo], ok[todo])      # (the first of the k nearest, where it is this one)
     for kk in (k, 0, 64, len(f)):
         if not len(todo):
             break

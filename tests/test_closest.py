@@ -55,6 +55,30 @@ def test_locate_finds_the_face_that_contains_each_direction():
     np.testing.assert_allclose(normalise(p), q, atol=1e-9)
 
 
+def test_locate_with_the_faces_rays_hit_gives_the_searchs_answers():
+    """The refinement's hints (the map's face a ray from the centre hits, Mitsuba) change nothing: the
+    same faces and barycentrics, bit for bit, for directions inside faces, on edges and at vertices,
+    and with wrong or missing hints."""
+    from morph.raycast import MitsubaRayCaster
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    rng = np.random.default_rng(4)
+    s = normalise(np.asarray(sphere.vertices, dtype=float) + 0.02 * rng.normal(size=sphere.vertices.shape))
+    f = np.asarray(sphere.faces)
+    t = s[f[rng.integers(0, len(f), 300)]]
+    w = rng.random((300, 1))
+    q = normalise(np.concatenate([rng.normal(size=(3000, 3)),
+                                  w * t[:, 0] + (1 - w) * t[:, 1],        # on edges
+                                  s[rng.integers(0, len(s), 100)]]))     # at vertices
+    hint = MitsubaRayCaster(s, f).intersect(np.zeros_like(q), q).face
+    assert (hint >= 0).mean() > 0.99      # (a float32 ray through a vertex may slip between faces)
+    want = locate(s, f, q)
+    for h in (hint, np.where(rng.random(len(q)) < 0.2, -1, hint), rng.integers(0, len(f), len(q))):
+        got = locate(s, f, q, hint=h)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+
+
 def test_scatter_sum_is_add_at_bit_for_bit():
     from morph.spherical import scatter_sum
 
