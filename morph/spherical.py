@@ -179,15 +179,53 @@ def _solver(matrix):
     ``(n, k)``, valid until the next call on the same thread. The factorisation of the last pattern seen on
     this thread is refactored in place (:class:`_Factor`); a system QDLDL cannot factor (a zero pivot) goes
     to SuperLU in symmetric mode."""
+    from scipy.sparse import triu
+
+    upper = triu(matrix, format="csc")
+    upper.sort_indices()
+    return _factored(upper, lambda: matrix)
+
+
+def shifted_solver(k, diagonal: np.ndarray, scale: float = 1.0):
+    """:func:`_solver` of ``scale * k + diags(diagonal)`` (the flow's and the equalisation's systems), its
+    upper triangle by :func:`shifted_upper`."""
+    from scipy.sparse import diags
+
+    upper = shifted_upper(k, diagonal, scale)
+    if upper is None:
+        return _solver(scale * k + diags(diagonal))
+    return _factored(upper, lambda: scale * k + diags(diagonal))
+
+
+def shifted_upper(k, diagonal: np.ndarray, scale: float = 1.0):
+    """The upper triangle (CSC, sorted) of ``scale * k + diags(diagonal)`` for a symmetric CSR matrix ``k``,
+    taken from ``k``'s rows directly, without SciPy's sum and ``triu`` (1.5 ms a system on
+    LeePerrySmith's map): SciPy's matrix, bit for bit, entries that sum to 0 dropped as SciPy's sum
+    drops them. None where a row of ``k`` has no diagonal entry."""
+    from scipy.sparse import csc_matrix
+
+    k = k if k.has_sorted_indices else k.sorted_indices()
+    n = k.shape[0]
+    rows = np.repeat(np.arange(n), np.diff(k.indptr))
+    on_diagonal = np.flatnonzero(k.indices == rows)
+    if len(on_diagonal) != n:
+        return None
+    values = k.data * scale if scale != 1.0 else k.data.copy()
+    values[on_diagonal] = values[on_diagonal] + diagonal
+    # (row i of the symmetric k, up to its diagonal, is column i of the upper triangle)
+    keep = (k.indices <= rows) & (values != 0)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows[keep], minlength=n))])
+    return csc_matrix((values[keep], k.indices[keep], indptr), shape=(n, n))
+
+
+def _factored(upper, matrix):
+    """``solve`` of the system whose upper triangle is the CSC ``upper`` (sorted); ``matrix()``: the whole
+    matrix, for SuperLU, where QDLDL cannot factor it."""
     global _FACTORS
     import threading
 
-    from scipy.sparse import triu
-
     if _FACTORS is None:
         _FACTORS = threading.local()
-    upper = triu(matrix, format="csc")
-    upper.sort_indices()
     factor = getattr(_FACTORS, "factor", None)
     try:
         if factor is not None and factor.key == _pattern_key(upper):
@@ -197,7 +235,7 @@ def _solver(matrix):
             factor = _FACTORS.factor = _Factor(upper)
     except (RuntimeError, ValueError):
         _FACTORS.factor = None
-        return _superlu(matrix)
+        return _superlu(matrix())
     return factor.solve
 
 
@@ -315,8 +353,6 @@ def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
 def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.2) -> np.ndarray:
     """Conformalized mean-curvature flow (module doc, step 1), ``steps`` implicit steps, then the central
     projection onto the unit sphere. ``dt`` is relative to a unit-area surface."""
-    from scipy.sparse import diags
-
     n = len(v)
     area = face_areas(v, f)
     x = (v - (vertex_mass(f, area, n)[:, None] * v).sum(0) / area.sum()) / np.sqrt(area.sum())
@@ -326,7 +362,7 @@ def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.
     for _ in range(steps):
         area = face_areas(x, f)
         m = vertex_mass(f, area, n)
-        x = _solver(diags(m) + dt * k0)(m[:, None] * x)
+        x = shifted_solver(k0, m, dt)(m[:, None] * x)
         area = face_areas(x, f)
         m = vertex_mass(f, area, n)
         x = (x - (m[:, None] * x).sum(0) / m.sum()) / np.sqrt(area.sum())
@@ -474,7 +510,6 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     area is quadratic in the step); faces it still folds are untangled locally, else the step is halved.
     Stops when the 5-95% spread of ``phi`` is below ``tol``, stalls (``STALL``) or no step is possible. Returns the map and
     ``{"iterations", "density_spread"}``; the map never has more folded faces than it started with."""
-    from scipy.sparse import diags
 
     n = len(s)
     w1 = np.log(np.maximum(weight / weight.sum(), 1e-300))
@@ -496,7 +531,7 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
             break
         k, _ = cot_stiffness(s, f)
         excess = phi - (m * phi).sum() / m.sum()
-        psi = _solver(k + 1e-8 * diags(m))(-m * excess)
+        psi = shifted_solver(k, 1e-8 * m)(-m * excess)
         g = _face_gradient(s, f, psi)
         vel = scatter_sum(f.ravel(), np.repeat(g * a[:, None], 3, axis=0), n)
         vel /= np.maximum(3 * m, 1e-300)[:, None]

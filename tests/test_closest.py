@@ -203,3 +203,25 @@ def test_the_map_solver_refactors_one_pattern_and_solves_like_superlu():
     zero_pivot = csc_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))     # (LDL^T without pivoting stops at 0)
     np.testing.assert_allclose(_solver(zero_pivot)(np.array([2.0, 3.0])), [3.0, 2.0])
     assert spherical._FACTORS.factor is None                        # (SuperLU solved it)
+
+
+def test_the_shifted_systems_upper_triangle_is_scipys():
+    """``shifted_upper``: the upper triangle of ``scale * k + diags(d)`` straight from ``k``'s rows is
+    SciPy's ``triu`` of the sum, bit for bit, with the entries that sum to 0 dropped as SciPy drops them."""
+    from scipy.sparse import diags, triu
+
+    from morph.spherical import cot_stiffness, shifted_upper
+
+    ico = trimesh.creation.icosphere(subdivisions=2)
+    f = np.asarray(ico.faces)
+    rng = np.random.default_rng(5)
+    v = np.asarray(ico.vertices) * [1.0, 1.5, 0.7]
+    k, _ = cot_stiffness(v, f, clip=0.3, lo=0.0)          # (weights clipped to 0: zero entries)
+    d = rng.random(len(v))
+    d[:5] = -k.diagonal()[:5] * 0.2                        # (diagonal entries that sum to 0)
+    for scale in (1.0, 0.2):
+        want = triu(scale * k + diags(d), format="csc")
+        want.sort_indices()
+        got = shifted_upper(k, d, scale)
+        assert np.array_equal(got.indptr, want.indptr) and np.array_equal(got.indices, want.indices)
+        assert np.array_equal(got.data, want.data)
