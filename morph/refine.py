@@ -268,7 +268,8 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
 
     # a ray from the sphere's centre hits the map's face whose central projection holds its direction:
     # Mitsuba's BVH finds it (16k directions on spot's map: 2.8 ms, against 22 ms for the k-d search
-    # over face centres, which stays for the few it does not settle: float32 hits beside an edge)
+    # over face centres, which stays for the directions on or beside an edge: the crease snaps, 13% of
+    # spot's, and float32 hits that slip past a vertex)
     map_rays = MitsubaRayCaster(s, f)
     trees = []      # (built once where a query is left for the search)
 

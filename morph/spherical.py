@@ -1,7 +1,7 @@
 """Spherical parametrization of a closed genus-0 triangle mesh (the refinement's map, see
 :mod:`morph.refine`).
 
-Three steps, each a standard method, in NumPy/SciPy (the sparse systems by QDLDL's LDL^T, :func:`_solver`):
+Three steps, each a standard method, in NumPy/SciPy (the sparse systems by QDLDL's LDL^T, :func:`shifted_solver`):
 
 1. **Conformalized mean-curvature flow** (Kazhdan, Solomon and Ben-Chen 2012, "Can mean-curvature flow
    be modified to be non-singular?"): ``(M_k + dt K_0) x_{k+1} = M_k x_k`` with the cotangent stiffness
@@ -28,6 +28,8 @@ invariant under rotating, translating and scaling the input.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 
@@ -171,7 +173,7 @@ def _pattern_key(upper) -> tuple:
     return upper.shape[0], upper.nnz, hash(upper.indptr.tobytes()), hash(upper.indices.tobytes())
 
 
-_FACTORS = None     # threading.local(): each thread's last _Factor (threads fit meshes side by side)
+_FACTORS = threading.local()     # each thread's last _Factor (threads fit meshes side by side)
 
 
 def _solver(matrix):
@@ -221,11 +223,6 @@ def shifted_upper(k, diagonal: np.ndarray, scale: float = 1.0):
 def _factored(upper, matrix):
     """``solve`` of the system whose upper triangle is the CSC ``upper`` (sorted); ``matrix()``: the whole
     matrix, for SuperLU, where QDLDL cannot factor it."""
-    global _FACTORS
-    import threading
-
-    if _FACTORS is None:
-        _FACTORS = threading.local()
     factor = getattr(_FACTORS, "factor", None)
     try:
         if factor is not None and factor.key == _pattern_key(upper):
@@ -510,7 +507,6 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     area is quadratic in the step); faces it still folds are untangled locally, else the step is halved.
     Stops when the 5-95% spread of ``phi`` is below ``tol``, stalls (``STALL``) or no step is possible. Returns the map and
     ``{"iterations", "density_spread"}``; the map never has more folded faces than it started with."""
-
     n = len(s)
     w1 = np.log(np.maximum(weight / weight.sum(), 1e-300))
     a0 = face_areas(s, f)
