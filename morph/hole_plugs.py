@@ -43,6 +43,7 @@ class HolePlugs:
         self.left_out = np.zeros(len(faces), dtype=bool)
         self.left_out[sm.left_out_faces] = True
         self.count = 0          # plugged holes
+        self.plugging_faces = np.zeros(0, dtype=np.int64)     # left-out faces the plugged holes' probes reach
         self.caster = None
         cap = np.flatnonzero(sm.source_face < 0)
         if not len(cap) or not len(sm.left_out_faces):
@@ -56,9 +57,11 @@ class HolePlugs:
             axis = n / max(float(np.linalg.norm(n)), 1e-300)
             r = float(np.linalg.norm(t[:, 0] - sm.vertices[c], axis=1).max())
             probe = np.concatenate([t.mean(axis=1), sm.vertices[c][None]])
-            if self._cast(probe, np.broadcast_to(axis, probe.shape), np.full(len(probe), r))[0].mean() >= PLUG_SHARE:
+            found, pick, hits = self._cast(probe, np.broadcast_to(axis, probe.shape), np.full(len(probe), r))
+            if found.mean() >= PLUG_SHARE:
                 self.radius[fan], self.axis[fan] = r, axis
                 self.count += 1
+                self.plugging_faces = np.union1d(self.plugging_faces, hits.face[pick[found]])
 
     def _cast(self, origins, axes, reach):
         """Rays from ``origins`` along ``axes`` and back, up to ``reach``: per origin whether one reaches
@@ -74,6 +77,24 @@ class HolePlugs:
     @property
     def any(self) -> bool:
         return bool(self.radius.any())
+
+    def every_body_plugs(self, welded_faces: np.ndarray) -> bool:
+        """Whether every left-out body plugs a hole: a probe of a plugged hole reaches it (Suzanne's two
+        eyes; not a prop beside the model, nor a bucket's handle). The bodies are the left-out faces
+        joined by shared vertices of ``welded_faces`` (the source's faces, coincident vertices merged)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        out = np.flatnonzero(self.left_out)
+        if not len(out) or not self.count:
+            return False
+        f = welded_faces[out]
+        inc = coo_matrix((np.ones(f.size), (np.repeat(np.arange(len(out)), 3), f.ravel())),
+                         shape=(len(out), int(f.max()) + 1)).tocsr()
+        _, body = connected_components(inc @ inc.T, directed=False)      # (faces sharing a vertex)
+        reached = np.zeros(body.max() + 1, dtype=bool)
+        reached[body[np.searchsorted(out, self.plugging_faces)]] = True
+        return bool(reached.all())
 
     def plug(self, positions: np.ndarray, faces: np.ndarray):
         """For points ``positions`` ``(k, 3)`` on faces ``faces`` ``(k,)`` of the repaired mesh: a mask of

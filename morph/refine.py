@@ -100,16 +100,17 @@ def frame_diagonal(mesh, lattice: Lattice) -> float:
     return float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
 
 
-def uncovered_share(mesh, lattice: Lattice, samples: int = 2048) -> float:
+def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarray | None = None) -> float:
     """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
     the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
     samples. The best of the triangles of the nearest sites of the lattice's closest-point index is an
     upper bound of each sample's distance, so a sample within the threshold of it is covered for sure;
     only the others get the exact query (a lattice with long thin triangles makes those slow, so not
-    where more than a tenth are far: then the bound, which can only overstate, is returned)."""
+    where more than a tenth are far: then the bound, which can only overstate, is returned). ``faces``:
+    the source faces to sample (a mask or indices; all by default)."""
     from .closest import sample_surface
 
-    pts, _ = sample_surface(mesh.vertices, mesh.faces, samples, seed=3)
+    pts, _ = sample_surface(mesh.vertices, mesh.faces if faces is None else mesh.faces[faces], samples, seed=3)
     thr = 0.005 * frame_diagonal(mesh, lattice)
     index = ClosestPointIndex(lattice.positions, lattice.faces)
     d = index.query(pts, k=8, exact=False).distance
@@ -365,11 +366,20 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     # triangles left facing away from the surface across horn tips and creases: move their corners
     # (where the envelope may cover more, it runs on a second thread meanwhile, and where it does, its
     # lattice is kept and the repair's is not used)
-    if share > MAX_UNCOVERED and envelope_share is not None:
+    # (not where the map covers the body it keeps and every body it leaves out plugs one of its holes:
+    # the part of those that no lattice on the outer envelope reaches is inside the kept body, as
+    # Suzanne's eyes; its envelope left 9.9% uncovered against the map's 3.7%, and took 1.4 s in all
+    # instead of 0.73)
+    envelope_skipped = None
+    if share > MAX_UNCOVERED and envelope_share is not None and plugs.any and plugs.every_body_plugs(mesh.welded[1]):
+        kept_share = uncovered_share(mesh, lattice.replace(positions=placed[0]), faces=~plugs.left_out)
+        if kept_share <= MAX_UNCOVERED:
+            envelope_skipped = {"kept_body_uncovered_check": kept_share, "plugged_holes": plugs.count}
+    if share > MAX_UNCOVERED and envelope_share is not None and envelope_skipped is None:
         envelope_share.start()
     arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
     (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density, arcs)
-    if share > MAX_UNCOVERED and envelope_wins(share):    # the envelope's lattice is kept
+    if share > MAX_UNCOVERED and envelope_skipped is None and envelope_wins(share):    # the envelope's lattice is kept
         (positions, face, bary), mend = (x.copy() for x in placed), None
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
@@ -385,7 +395,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                  "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
                  "repairs": list(sm.notes) + ([f"{plugs.count} holes plugged by the bodies left out (eyes in their "
                                                "sockets): the lattice follows those bodies there"] if plugs.any else []),
-                 "left_out_area_share": sm.left_out_area_share,
+                 "left_out_area_share": sm.left_out_area_share, "envelope_skipped": envelope_skipped,
                  "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
 
 
@@ -577,7 +587,10 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     started from the conformal map, or from the progressive embedding where the conformal map is
     unusable; where the spherical map leaves more than ``MAX_UNCOVERED`` of the area uncovered, the
     envelope refinement is run too; where it covers more, the map's lattice is first relaxed
-    (:mod:`morph.lattice_relax`), and the one covering more is kept.
+    (:mod:`morph.lattice_relax`), and the one covering more is kept. Not where the map leaves at most
+    ``MAX_UNCOVERED`` of the body it keeps uncovered and every body it leaves out plugs one of its holes
+    (:meth:`morph.hole_plugs.HolePlugs.every_body_plugs`: eyes in their sockets, whose hidden part no
+    lattice on the outer envelope reaches either; ``"envelope_skipped"`` in the stats says so).
     """
     method = settings.refine_method
     envelope = _Envelope(mesh, lattice, settings, closest)
@@ -595,7 +608,7 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:
-        if method == "spherical" or stats["uncovered_check"] <= MAX_UNCOVERED:
+        if method == "spherical" or stats["uncovered_check"] <= MAX_UNCOVERED or stats.get("envelope_skipped"):
             return out, stats
         other, other_stats = envelope_fit()
         if other_stats["uncovered_check"] >= stats["uncovered_check"]:

@@ -421,6 +421,53 @@ def test_a_body_that_plugs_a_hole_is_covered_where_it_shows(monkeypatch):
     assert covered[0.5] >= 0.9 and covered[2.0] <= 0.2, covered
 
 
+def test_no_envelope_where_the_map_covers_its_body_and_the_bodies_it_leaves_out_plug_its_holes(monkeypatch):
+    """Where the map leaves more than MAX_UNCOVERED uncovered only because of bodies it leaves out, and
+    each of those plugs one of its holes (eyes in their sockets), the envelope refinement is not run:
+    the part of them no lattice on the outer envelope reaches is inside the kept body. A body beside the
+    model, which plugs nothing, still gets the envelope tried."""
+    import trimesh
+
+    import morph.refine as refine_module
+    from morph.hole_plugs import HolePlugs
+    from morph.raycast import MitsubaRayCaster
+
+    head, eye = _plugged_ball()
+    prop = trimesh.creation.icosphere(subdivisions=2, radius=0.12)      # (a small ball beside the head)
+    prop.apply_translation([2.5, 0, 0])
+    plugged = _source(trimesh.util.concatenate([head, eye]))
+    plus_prop = _source(trimesh.util.concatenate([head, eye, prop]))
+    for mesh, every in ((plugged, True), (plus_prop, False)):
+        sm, _ = sphere_mesh(*mesh.welded)
+        plugs = HolePlugs(sm, mesh.vertices, mesh.faces, lambda: MitsubaRayCaster(mesh.vertices, mesh.faces))
+        assert plugs.count == 1 and plugs.every_body_plugs(mesh.welded[1]) is every
+
+    # (the shares as the rule reads them: the kept body covered, the whole source not)
+    real = refine_module.uncovered_share
+    monkeypatch.setattr(refine_module, "uncovered_share",
+                        lambda m, lat, samples=2048, faces=None: 0.01 if faces is not None else max(0.2, real(m, lat)))
+
+    class Envelope:
+        started = False
+
+        def start(self):
+            self.started = True
+
+        def __call__(self):
+            return 1.0
+
+    settings = FitSettings(rows=32, cols=64, up="z")
+    for mesh, skipped in ((plugged, True), (plus_prop, False)):
+        lattice = fit(mesh, FitSettings(rows=32, cols=64, up="z", refine=False)).lattice
+        sm, _ = sphere_mesh(*mesh.welded)
+        envelope = Envelope()
+        _, stats = refine_module.refine_spherical(mesh, lattice, settings, sm, envelope_share=envelope)
+        assert envelope.started is not skipped
+        assert (stats["envelope_skipped"] is not None) is skipped
+        if skipped:
+            assert stats["envelope_skipped"] == {"kept_body_uncovered_check": 0.01, "plugged_holes": 1}
+
+
 def test_splitting_a_source_changes_no_point_of_its_surface():
     """Splitting a source 1-to-4 changes no point of its surface: points placed on the split model by
     their faces and barycentrics are where the same points are on the original, both ways."""
