@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .mesh_io import connected_components
+
 #: a hole is plugged where rays along its axis from the centres of its fan's triangles and from its
 #: centre reach a left-out body within the hole's radius for at least this share of them (Suzanne's eye
 #: sockets: all; a handle across a hole, a strip of them; a prop beside a neck, none)
@@ -82,16 +84,11 @@ class HolePlugs:
         """Whether every left-out body plugs a hole: a probe of a plugged hole reaches it (Suzanne's two
         eyes; not a prop beside the model, nor a bucket's handle). The bodies are the left-out faces
         joined by shared vertices of ``welded_faces`` (the source's faces, coincident vertices merged)."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         out = np.flatnonzero(self.left_out)
         if not len(out) or not self.count:
             return False
         f = welded_faces[out]
-        inc = coo_matrix((np.ones(f.size), (np.repeat(np.arange(len(out)), 3), f.ravel())),
-                         shape=(len(out), int(f.max()) + 1)).tocsr()
-        _, body = connected_components(inc @ inc.T, directed=False)      # (faces sharing a vertex)
+        body = connected_components(f, int(f.max()) + 1)
         reached = np.zeros(body.max() + 1, dtype=bool)
         reached[body[np.searchsorted(out, self.plugging_faces)]] = True
         return bool(reached.all())
