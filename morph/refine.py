@@ -345,7 +345,6 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         q, placed, share = q_caps, current["placed"], current["share"]
     keep = np.isin(lattice.status, (STATUS_PINNED, STATUS_DESTINATION))
     relax = None
-    envelope_wins = lambda share: envelope_share is not None and envelope_share() < share   # noqa: E731
     # the wanted density of lattice points per source face (the map's curvature weight over its area)
     gain = np.ones(len(mesh.faces))
     gain[source_face[source_face >= 0]] = (weight / np.maximum(spherical.face_areas(v, f), 1e-300))[source_face >= 0]
@@ -371,15 +370,17 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
     # Suzanne's eyes; its envelope left 9.9% uncovered against the map's 3.7%, and took 1.4 s in all
     # instead of 0.73)
     envelope_skipped = None
-    if share > MAX_UNCOVERED and envelope_share is not None and plugs.any and plugs.every_body_plugs(mesh.welded[1]):
+    tries_envelope = share > MAX_UNCOVERED and envelope_share is not None
+    if tries_envelope and plugs.any and plugs.every_body_plugs(mesh.welded[1]):
         kept_share = uncovered_share(mesh, lattice.replace(positions=placed[0]), faces=~plugs.left_out)
         if kept_share <= MAX_UNCOVERED:
             envelope_skipped = {"kept_body_uncovered_check": kept_share, "plugged_holes": plugs.count}
-    if share > MAX_UNCOVERED and envelope_share is not None and envelope_skipped is None:
+            tries_envelope = False
+    if tries_envelope:
         envelope_share.start()
     arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
     (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density, arcs)
-    if share > MAX_UNCOVERED and envelope_skipped is None and envelope_wins(share):    # the envelope's lattice is kept
+    if tries_envelope and envelope_share() < share:    # the envelope's lattice is kept
         (positions, face, bary), mend = (x.copy() for x in placed), None
     status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
     if keep.any():
