@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .spherical import gather, row_norm
+from .spherical import face_areas, gather, row_norm
 
 
 def point_triangle(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):
@@ -193,8 +193,9 @@ def closest_points(queries, vertices, faces) -> Closest:
 
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0):
     """Area-weighted uniform samples on a mesh: ``(points (count, 3), face (count,))`` (deterministic)."""
-    tri = gather(np.asarray(vertices, dtype=np.float64), faces)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    tri = gather(vertices, faces)
+    area = face_areas(vertices, faces)
     rng = np.random.default_rng(seed)
     f = rng.choice(len(faces), size=count, p=area / area.sum())
     r1, r2 = rng.random(count), rng.random(count)

@@ -33,6 +33,8 @@ import threading
 
 import numpy as np
 
+from .face_geometry import FaceGeometry
+
 
 #: largest cotangent weight of the flow (a sliver's near-infinite cotangent is cut here)
 COT_CLIP = 20.0
@@ -66,19 +68,19 @@ def is_sphere_like(faces: np.ndarray, n_vertices: int) -> str | None:
     return None
 
 
-def cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3, lo: float | None = None):
+def cot_stiffness(v: np.ndarray, f: np.ndarray, clip: float = 1e3, lo: float | None = None,
+                  geometry: FaceGeometry | None = None):
     """Cotangent stiffness matrix ``K`` (positive semi-definite, rows sum to 0) and face areas. Filled in
     through the mesh's :class:`_StiffnessPattern` where it can be (the density flow builds it 30 times
-    on the same faces: Duck's 2.0 -> 0.8 ms, LeePerrySmith's 6.5 -> 3.4 ms), else by SciPy."""
+    on the same faces: Duck's 2.0 -> 0.8 ms, LeePerrySmith's 6.5 -> 3.4 ms), else by SciPy.
+    ``geometry``: ``FaceGeometry(v, f)``, where the caller has it."""
     from scipy.sparse import coo_matrix, csr_matrix, diags
 
     n = len(v)
-    t = gather(v, f)
-    area2 = row_norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+    geometry = geometry or FaceGeometry(v, f)
+    area2 = geometry.area2
     vals = []
-    for k in range(3):      # the weight of the edge opposite corner k, once per direction
-        o = t[:, k]
-        cot = np.einsum("ij,ij->i", t[:, (k + 1) % 3] - o, t[:, (k + 2) % 3] - o) / np.maximum(area2, 1e-300)
+    for cot in geometry.cotangents():      # the weight of the edge opposite corner k, once per direction
         w = 0.5 * np.clip(cot, -clip if lo is None else lo, clip)
         vals += [w, w]
     vals = np.concatenate(vals)
@@ -247,8 +249,7 @@ def vertex_mass(f: np.ndarray, area: np.ndarray, n: int) -> np.ndarray:
 
 
 def face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    t = gather(v, f)
-    return 0.5 * row_norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+    return FaceGeometry(v, f).areas()
 
 
 def normalise(x: np.ndarray) -> np.ndarray:
@@ -385,19 +386,6 @@ def mobius_centre(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iterations: 
     return s
 
 
-def _face_gradient(s: np.ndarray, f: np.ndarray, values: np.ndarray):
-    """Gradient ``(m, 3)`` of a piecewise-linear function on the flat triangles of ``s``."""
-    t = gather(s, f)
-    n = cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    a2 = np.maximum(row_norm(n), 1e-300)
-    nu = n / a2[:, None]
-    g = np.zeros((len(f), 3))
-    for k in range(3):
-        e = t[:, (k + 2) % 3] - t[:, (k + 1) % 3]          # edge opposite corner k
-        g += values[f[:, k]][:, None] * cross(nu, e)
-    return g / a2[:, None]
-
-
 def adjacency(f: np.ndarray, n: int):
     """Row-normalised vertex adjacency (the uniform neighbour mean) as a sparse matrix."""
     from scipy.sparse import coo_matrix, diags
@@ -437,6 +425,7 @@ def _untangle(s, f, adj, allowed, passes: int = 30, flips=None):
     of ``s``, where known). After a pass only the faces around the moved corners are tested again."""
     s = s.copy()
     flips = sphere_flips(s, f) if flips is None else flips.copy()
+    corner = [np.ascontiguousarray(f[:, k]) for k in range(3)]
     for p in range(passes):
         bad = flips & ~allowed
         if not bad.any():
@@ -447,31 +436,15 @@ def _untangle(s, f, adj, allowed, passes: int = 30, flips=None):
             mask = dilate(adj, mask, 1)   # (the corners of a face are each other's neighbours)
         idx = np.flatnonzero(mask)
         s[idx] = normalise(adj[idx] @ s)
-        near = np.flatnonzero(mask[f].any(axis=1))
+        near = np.flatnonzero(np.take(mask, corner[0]) | np.take(mask, corner[1]) | np.take(mask, corner[2]))
         flips[near] = sphere_flips(s, f[near])
     return None, None
 
 
-def _inversion_step(s, f, vel, n) -> np.ndarray:
+def _inversion_step(s, f, vel, n, geometry: FaceGeometry | None = None) -> np.ndarray:
     """Per vertex, the smallest step ``t > 0`` at which an incident face of ``s + t vel`` has zero
-    signed area (``inf`` if none): the roots of ``A0 + A1 t + A2 t^2`` per face."""
-    p, u = gather(s, f), gather(vel, f)
-    c = corner_sum(p)
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    d1, d2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
-    a0 = np.einsum("ij,ij->i", cross(e1, e2), c)
-    a1 = np.einsum("ij,ij->i", cross(e1, d2) + cross(d1, e2), c)
-    a2 = np.einsum("ij,ij->i", cross(d1, d2), c)
-    t = np.full(len(f), np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        disc = a1 * a1 - 4 * a2 * a0
-        sq = np.sqrt(np.maximum(disc, 0))
-        for r in ((-a1 - sq) / (2 * a2), (-a1 + sq) / (2 * a2)):
-            ok = (disc >= 0) & (np.abs(a2) > 1e-300) & (r > 0)
-            t = np.where(ok, np.minimum(t, r), t)
-        lin = (np.abs(a2) <= 1e-300) & (a1 != 0)
-        r = -a0 / a1
-        t = np.where(lin & (r > 0), np.minimum(t, r), t)
+    signed area (``inf`` if none): :meth:`FaceGeometry.inversion_steps` per face, the least at each corner."""
+    t = (geometry or FaceGeometry(s, f)).inversion_steps(vel)
     out = np.full(n, np.inf)
     np.minimum.at(out, f.ravel(), np.repeat(t, 3))
     return out
@@ -517,7 +490,8 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
     for it in range(1, iterations + 1):
         t = min(1.0, it / stages)
         w = np.exp(t * w1 + (1 - t) * w0)
-        a = face_areas(s, f)
+        geometry = FaceGeometry(s, f)       # (the triangles of this iteration's map, for all that follows)
+        a = geometry.areas()
         phi = log_density(a, f, w / w.sum(), n)
         m = vertex_mass(f, a, n)
         lo, hi = np.percentile(phi, [5, 95])
@@ -525,15 +499,16 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
         history.append(spread)
         if it >= stages and (spread < tol or (it >= stages + 4 and history[-5] - spread < STALL * history[-5])):
             break
-        k, _ = cot_stiffness(s, f)
+        k, _ = cot_stiffness(s, f, geometry=geometry)
         excess = phi - (m * phi).sum() / m.sum()
         psi = shifted_solver(k, 1e-8 * m)(-m * excess)
-        g = _face_gradient(s, f, psi)
-        vel = scatter_sum(f.ravel(), np.repeat(g * a[:, None], 3, axis=0), n)
+        # the faces' gradients times their areas, summed at their corners
+        vel = np.stack([np.bincount(f.ravel(), weights=np.repeat(g * a, 3), minlength=n)
+                        for g in geometry.gradient(psi)], axis=1)
         vel /= np.maximum(3 * m, 1e-300)[:, None]
         vel -= np.einsum("ij,ij->i", vel, s)[:, None] * s          # tangent to the sphere
         folded_before = sphere_flips(s, f) if folded is None else folded
-        limit = np.minimum(_inversion_step(s, f, vel, n), 1e30)
+        limit = np.minimum(_inversion_step(s, f, vel, n, geometry), 1e30)
         step = min(1.0, 0.5 * float(np.percentile(limit, 0.5)))
         for _ in range(10):
             s_new, folded = _untangle(normalise(s + step * vel), f, adj, folded_before)

@@ -225,3 +225,67 @@ def test_the_shifted_systems_upper_triangle_is_scipys():
         got = shifted_upper(k, d, scale)
         assert np.array_equal(got.indptr, want.indptr) and np.array_equal(got.indices, want.indices)
         assert np.array_equal(got.data, want.data)
+
+
+def _row_wise_geometry(s, f, values, vel):
+    """The row-wise formulas :class:`morph.face_geometry.FaceGeometry` replaced (areas, cotangents, the
+    gradient of ``values``, the inversion step along ``vel``), as they were."""
+    from morph.spherical import corner_sum, cross, gather, row_norm
+
+    t = gather(s, f)
+    n = cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    area2 = row_norm(n)
+    cot = [np.einsum("ij,ij->i", t[:, (k + 1) % 3] - t[:, k], t[:, (k + 2) % 3] - t[:, k]) / np.maximum(area2, 1e-300)
+           for k in range(3)]
+    a2 = np.maximum(area2, 1e-300)
+    g = np.zeros((len(f), 3))
+    for k in range(3):
+        g += values[f[:, k]][:, None] * cross(n / a2[:, None], t[:, (k + 2) % 3] - t[:, (k + 1) % 3])
+    u = gather(vel, f)
+    c = corner_sum(t)
+    d1, d2 = u[:, 1] - u[:, 0], u[:, 2] - u[:, 0]
+    e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+    a0 = np.einsum("ij,ij->i", n, c)
+    a1 = np.einsum("ij,ij->i", cross(e1, d2) + cross(d1, e2), c)
+    a2q = np.einsum("ij,ij->i", cross(d1, d2), c)
+    step = np.full(len(f), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = a1 * a1 - 4 * a2q * a0
+        sq = np.sqrt(np.maximum(disc, 0))
+        for r in ((-a1 - sq) / (2 * a2q), (-a1 + sq) / (2 * a2q)):
+            step = np.where((disc >= 0) & (np.abs(a2q) > 1e-300) & (r > 0), np.minimum(step, r), step)
+        r = -a0 / a1
+        step = np.where((np.abs(a2q) <= 1e-300) & (a1 != 0) & (r > 0), np.minimum(step, r), step)
+    return 0.5 * area2, cot, g / a2[:, None], step
+
+
+def test_the_column_wise_face_geometry_gives_the_row_wise_formulas():
+    # the map's density flow takes its areas, cotangents, gradients and inversion steps from one
+    # FaceGeometry per iteration; the lattices were compared bit for bit across that change (md5 of all
+    # 16 meshes). Here: the same values, bit for bit where the row-wise code had no einsum (whose order
+    # of summation is NumPy's own), else to rounding
+    from morph.face_geometry import FaceGeometry
+    from morph.spherical import face_areas
+
+    rng = np.random.default_rng(5)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    s = normalise(np.asarray(sphere.vertices) + 0.05 * rng.normal(size=sphere.vertices.shape))
+    f = np.asarray(sphere.faces)
+    f = np.vstack([f, [[0, 0, 1]]])                                   # a face without area
+    values, vel = rng.normal(size=len(s)), 0.3 * rng.normal(size=s.shape)
+    geometry = FaceGeometry(s, f)
+    area, cot, grad, step = _row_wise_geometry(s, f, values, vel)
+    assert np.array_equal(geometry.areas(), area) and np.array_equal(face_areas(s, f), area)
+    assert area[-1] == 0 and (area[:-1] > 0).all()
+    for got, want in zip(geometry.cotangents(), cot):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.stack(geometry.gradient(values), axis=1), grad, rtol=1e-12, atol=1e-12)
+    got = geometry.inversion_steps(vel)
+    assert np.array_equal(np.isinf(got), np.isinf(step)) and np.isfinite(step).mean() > 0.2
+    np.testing.assert_allclose(got[np.isfinite(got)], step[np.isfinite(step)], rtol=1e-9)
+    # a gradient is exact on a linear function: the plane's slope, in each face's plane
+    slope = np.array([0.3, -1.2, 0.5])
+    g = np.stack(geometry.gradient(s @ slope), axis=1)[:-1]
+    n = np.stack(geometry.normal, axis=1)[:-1]
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    np.testing.assert_allclose(g, slope - (n @ slope)[:, None] * n, atol=1e-9)
