@@ -92,6 +92,12 @@ def _subdivision_barycentrics(n: int) -> np.ndarray:
 SITE_SHARE = 0.04
 
 
+#: the unproven queries are asked again with this many times as many sites (x4 before: 57% of the penguin
+#: refinement's exact queries went past 16, and 83% of those needed no more than 32; its k-d queries of
+#: the exact chain 168 -> 119 ms, the same answers for all 16 meshes' lattices)
+GROWTH = 2
+
+
 class ClosestPointIndex:
     """Reusable closest-point structure over one triangle mesh.
 
@@ -182,7 +188,7 @@ class ClosestPointIndex:
                 break
             # proven when the k-th site is farther than best distance + site radius
             todo = todo[cd[:, -1] < dist[todo] + self.radius]
-            kk = min(n_sites, kk * 4)
+            kk = min(n_sites, kk * GROWTH)
         return Closest(point, face, bary, dist)
 
 
