@@ -14,6 +14,8 @@ are the same bit for bit (tested): :func:`dot` sums the three products in the or
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 
 
@@ -32,19 +34,35 @@ def columns(x: np.ndarray) -> list:
     return [np.ascontiguousarray(x[:, c]) for c in range(3)]
 
 
+def interior_cosines(p: list) -> list:
+    """Cosines of the interior angles at corners 0, 1 and 2 ``[(m,)] * 3`` of triangles given by their
+    corners' coordinates ``p[corner][coordinate] (m,)``, from the three edge vectors and their lengths
+    taken once (corner ``i`` between edge ``i``, which leaves it, and edge ``i - 1`` reversed)."""
+    edge = [[b - a for a, b in zip(p[i], p[(i + 1) % 3])] for i in range(3)]     # edge i leaves corner i
+    length = [np.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) for e in edge]
+    return [-dot(edge[i], edge[i - 1]) / np.maximum(length[i] * length[i - 1], 1e-300) for i in range(3)]
+
+
 class FaceGeometry:
     """The triangles ``f (m, 3)`` of the points ``v (n, 3)``: each corner's coordinates (``corners[k][c]``,
-    ``(m,)`` each), the edges between corners (:meth:`edge`, kept once asked), the normal scaled by twice
-    the area (``normal``: the cross product of the edges from corner 0 to corners 1 and 2) and its length
-    (``area2``)."""
+    ``(m,)`` each), the edges between corners (:meth:`edge`), the normal scaled by twice the area
+    (``normal``: the cross product of the edges from corner 0 to corners 1 and 2) and its length
+    (``area2``), each worked out once asked."""
 
     def __init__(self, v: np.ndarray, f: np.ndarray):
         self.f = f
         self.index = [np.ascontiguousarray(f[:, k]) for k in range(3)]
         self.corners = self.gather(v)
         self._edges: dict = {}
-        n = self.normal = cross(self.edge(0, 1), self.edge(0, 2))
-        self.area2 = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+
+    @cached_property
+    def normal(self) -> list:
+        return cross(self.edge(0, 1), self.edge(0, 2))
+
+    @cached_property
+    def area2(self) -> np.ndarray:
+        n = self.normal
+        return np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
 
     def gather(self, x: np.ndarray) -> list:
         """Per corner ``k`` and coordinate ``c``, ``x[f[:, k], c]`` (``x (n, 3)``, per-point vectors)."""
@@ -57,6 +75,10 @@ class FaceGeometry:
         if e is None:
             e = self._edges[i, j] = [b - a for a, b in zip(self.corners[i], self.corners[j])]
         return e
+
+    def interior_cosines(self) -> list:
+        """Cosines of the interior angles at corners 0, 1 and 2 (:func:`interior_cosines`)."""
+        return interior_cosines(self.corners)
 
     def areas(self) -> np.ndarray:
         """The faces' areas (:func:`morph.spherical.face_areas`)."""

@@ -59,7 +59,8 @@ from __future__ import annotations
 import numpy as np
 
 from .report import least_angles, min_angles
-from .spherical import corner_max, corner_min, corner_sum, cross, csr_rows, face_across, gather, row_norm, sphere_flips
+from .spherical import (corner_max, corner_min, corner_sum, cross, csr_rows, face_across, gather, row_norm, sorted_unique,
+                        sphere_flips)
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -468,7 +469,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         settled = np.zeros(n, dtype=bool)    # scored with its neighbours where they are now: no move
         p = 0
         for p in range(1, passes + 1):
-            verts = np.unique(faces[bad()].ravel())
+            verts = sorted_unique(faces[bad()])
             verts = verts[movable[verts] & ~settled[verts]]
             if within is not None:
                 verts = within(verts)

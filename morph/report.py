@@ -23,6 +23,7 @@ from .closest import ClosestPointIndex, sample_surface
 from .lattice import CASE_NAMES, STATUS_NAMES, Lattice
 from .mesh_io import SourceMesh, topology
 from .spherical import gather, interior_cosines
+from .face_geometry import FaceGeometry
 
 SAMPLES = 20000
 
@@ -34,13 +35,18 @@ def triangle_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Minimum interior angle ``(m,)`` in degrees: ``triangle_angles(...).min(axis=1)``, bit for bit
-    (the arc cosine of the largest cosine), twice as fast."""
-    return least_angles(gather(points, faces))
+    (the arc cosine of the largest cosine), four times as fast (its corners gathered coordinate by
+    coordinate, :class:`morph.face_geometry.FaceGeometry`)."""
+    return _least_angle(FaceGeometry(points, faces).interior_cosines())
 
 
 def least_angles(t: np.ndarray) -> np.ndarray:
     """:func:`min_angles` of triangles given by their corners ``t (m, 3, 3)``."""
-    c0, c1, c2 = interior_cosines(t)
+    return _least_angle(interior_cosines(t))
+
+
+def _least_angle(cosines: list) -> np.ndarray:
+    c0, c1, c2 = cosines
     return np.degrees(np.arccos(np.clip(np.maximum(np.maximum(c0, c1), c2), -1, 1)))
 
 

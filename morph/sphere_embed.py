@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from .sphere_stretch import relax_stretch
-from .spherical import cross, normalise, sphere_flips
+from .spherical import cross, normalise, sorted_unique, sphere_flips
 
 #: stretch relaxation sweeps after each level (1 or 6 fitted Male_Casual and Triceratops no better than 3,
 #: measured with the map's stretch alone in the energy)
@@ -179,7 +179,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
         rounds, cur, alive_face, vfaces = _simplify(f, v)
     except ValueError:
         return None
-    ids = np.unique(cur[alive_face])
+    ids = sorted_unique(cur[alive_face])
     if len(ids) != 4 or alive_face.sum() != 4:
         return None
     s = np.zeros((n, 3))
@@ -195,9 +195,9 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
                 for c in cur[k]:
                     vfaces[c].add(k)
             fan = np.concatenate([renamed, shared])
-            ring = np.unique(cur[fan])
+            ring = sorted_unique(cur[fan])
             ring = ring[(ring != rm)]
-            around = np.unique(np.concatenate([fan, np.array(sorted(vfaces[keep]), dtype=np.int64)]))
+            around = sorted_unique(np.concatenate([fan, np.array(sorted(vfaces[keep]), dtype=np.int64)]))
             tri = cur[around]
             pos = _split_position(s, keep, cur[shared], cur[renamed[0]] if len(renamed) else None, rm,
                                   normalise(s[ring].mean(0)[None])[0], tri)
@@ -206,7 +206,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
             s[rm] = pos
         # relax this level's map toward a low stretch of its faces on the coarse shape
         fl = cur[alive_face]
-        sub = np.unique(fl)
+        sub = sorted_unique(fl)
         remap = np.full(n, -1, dtype=np.int64)
         remap[sub] = np.arange(len(sub))
         fs = remap[fl]

@@ -130,15 +130,11 @@ def sphere_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[SphereMesh | N
     d, face, key = _edge_faces(f)
     order = np.argsort(key, kind="stable")
     _, starts, counts = np.unique(key[order], return_index=True, return_counts=True)
-    glue = []
-    odd = []
-    for s0, c in zip(starts, counts):
-        idx = order[s0:s0 + c]
-        if c == 2 and d[idx[0], 0] == d[idx[1], 1]:
-            glue.append((idx[0], idx[1]))
-        elif c > 2:
-            odd.append(idx)
-    glue = np.array(glue, dtype=np.int64).reshape(-1, 2)
+    # an edge of two faces that run opposite ways along it is glued (in the order of the edges' keys)
+    first, second = order[starts[counts == 2]], order[starts[counts == 2] + 1]
+    manifold = d[first, 0] == d[second, 1]
+    glue = np.stack([first[manifold], second[manifold]], axis=1).astype(np.int64).reshape(-1, 2)
+    odd = [order[s0:s0 + c] for s0, c in zip(starts[counts > 2], counts[counts > 2])]
     corner = _corner_vertices(len(f), glue)
     if odd:
         extra = [pair for idx in odd for pair in _pair_around_edge(vertices, f, d, face, idx)]
@@ -169,8 +165,9 @@ def sphere_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[SphereMesh | N
     # holes: boundary half-edges (no twin), chained into loops and closed by fans
     dh = np.concatenate([nf[:, [0, 1]], nf[:, [1, 2]], nf[:, [2, 0]]])
     n = len(nv)
-    fwd_key = dh[:, 0] * n + dh[:, 1]
-    twin = np.isin(dh[:, 1] * n + dh[:, 0], fwd_key)
+    fwd_key = np.sort(dh[:, 0] * n + dh[:, 1])
+    rev_key = dh[:, 1] * n + dh[:, 0]
+    twin = fwd_key[np.minimum(np.searchsorted(fwd_key, rev_key), len(fwd_key) - 1)] == rev_key
     bnd = dh[~twin]
     source_face = src.copy()
     if len(bnd):

@@ -33,6 +33,7 @@ import threading
 
 import numpy as np
 
+from . import face_geometry
 from .face_geometry import FaceGeometry
 
 
@@ -52,12 +53,13 @@ def is_sphere_like(faces: np.ndarray, n_vertices: int) -> str | None:
         return "faces with repeated vertices"
     directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     key = directed[:, 0] * n_vertices + directed[:, 1]
-    if len(np.unique(key)) != len(key):
+    unique = sorted_unique(key)
+    if len(unique) != len(key):
         return "non-manifold or inconsistently oriented edges"
-    rev = directed[:, 1] * n_vertices + directed[:, 0]
-    if not np.isin(rev, key).all():
+    # (every edge's reverse is an edge: the reversed keys, as many and as distinct, are the same set)
+    if not np.array_equal(np.sort(directed[:, 1] * n_vertices + directed[:, 0]), unique):
         return "boundary edges (open mesh)"
-    used = np.unique(f)
+    used = sorted_unique(f)
     g = coo_matrix((np.ones(len(directed)), (directed[:, 0], directed[:, 1])), shape=(n_vertices, n_vertices))
     n_comp = connected_components(g.tocsr()[used][:, used], directed=False)[0]
     if n_comp != 1:
@@ -282,15 +284,24 @@ def gather(a: np.ndarray, index: np.ndarray) -> np.ndarray:
     return np.take(a, index, axis=0)
 
 
+def sorted_unique(x: np.ndarray) -> np.ndarray:
+    """``np.unique(x)`` of an integer array (its distinct values, sorted), by one sort: NumPy 2's
+    ``np.unique`` takes a hash path that is 10-20 times slower on 40k values (5.6 against 0.3 ms)."""
+    s = np.sort(np.asarray(x).ravel())
+    if len(s) < 2:
+        return s
+    keep = np.empty(len(s), dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
 def interior_cosines(t: np.ndarray) -> list[np.ndarray]:
     """Cosines of the interior angles at corners 0, 1 and 2 ``[(m,)] * 3`` of triangles ``t (m, 3, 3)``,
     from the three edge vectors and their lengths taken once (corner ``i`` between edge ``i``, which
     leaves it, and edge ``i - 1`` reversed: the same products and sums, bit for bit, as from the two
     vectors out of each corner)."""
-    edge = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]     # edge i leaves corner i
-    length = [row_norm(e) for e in edge]
-    return [-np.einsum("ij,ij->i", edge[i], edge[i - 1]) / np.maximum(length[i] * length[i - 1], 1e-300)
-            for i in range(3)]
+    return face_geometry.interior_cosines([[t[:, j, c] for c in range(3)] for j in range(3)])
 
 
 def corner_sum(t: np.ndarray) -> np.ndarray:

@@ -96,7 +96,7 @@ def test_scatter_sum_is_add_at_bit_for_bit():
 def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     # the refinement's lattices are compared bit for bit across speed-ups (md5): these kernels promise it
     from morph.report import min_angles, triangle_angles
-    from morph.spherical import _in_triangle, _in_triangles, corner_max, corner_min, corner_sum, dot3, gather
+    from morph.spherical import _in_triangle, _in_triangles, corner_max, corner_min, corner_sum, dot3, gather, sorted_unique
 
     rng = np.random.default_rng(11)
     points = rng.normal(size=(3000, 3)) * 10.0 ** rng.uniform(-3, 3, size=(3000, 1))
@@ -119,6 +119,8 @@ def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     assert np.array_equal(corner_max(cos), cos.max(axis=-1), equal_nan=True)
     assert np.array_equal(gather(points, faces), points[faces])
     assert np.array_equal(dot3(t, t[:, ::-1]), (t * t[:, ::-1]).sum(axis=-1))
+    for x in (faces, faces[:1, :1], faces[:0], rng.integers(-5, 5, size=50), np.array([3, 3, 3])):
+        assert np.array_equal(sorted_unique(x), np.unique(x))
     # one candidate face per direction, inside or not (clamped)
     sphere = trimesh.creation.icosphere(subdivisions=2)
     s, f = normalise(np.asarray(sphere.vertices, dtype=float)), np.asarray(sphere.faces)
