@@ -19,6 +19,11 @@ from functools import cached_property
 import numpy as np
 
 
+#: below this many faces the row-wise formulas are faster (fewer NumPy calls: 10 faces' least angles 26
+#: against 49 us, 16k faces' 2.0 against 1.5 ms); their callers keep both, bit for bit the same
+COLUMNS_FROM = 512
+
+
 def dot(a: list, b: list) -> np.ndarray:
     """Dot products of vectors given as three columns each, summed ``(x + z) + y`` (module doc)."""
     return (a[0] * b[0] + a[2] * b[2]) + a[1] * b[1]

@@ -23,7 +23,7 @@ from .closest import ClosestPointIndex, sample_surface
 from .lattice import CASE_NAMES, STATUS_NAMES, Lattice
 from .mesh_io import SourceMesh, topology
 from .spherical import gather, interior_cosines
-from .face_geometry import FaceGeometry
+from .face_geometry import COLUMNS_FROM, FaceGeometry
 
 SAMPLES = 20000
 
@@ -37,7 +37,9 @@ def min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Minimum interior angle ``(m,)`` in degrees: ``triangle_angles(...).min(axis=1)``, bit for bit
     (the arc cosine of the largest cosine), four times as fast (its corners gathered coordinate by
     coordinate, :class:`morph.face_geometry.FaceGeometry`)."""
-    return _least_angle(FaceGeometry(points, faces).interior_cosines())
+    if len(faces) >= COLUMNS_FROM:
+        return _least_angle(FaceGeometry(points, faces).interior_cosines())
+    return least_angles(gather(points, faces))
 
 
 def least_angles(t: np.ndarray) -> np.ndarray:

@@ -251,7 +251,10 @@ def vertex_mass(f: np.ndarray, area: np.ndarray, n: int) -> np.ndarray:
 
 
 def face_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    return FaceGeometry(v, f).areas()
+    if len(f) >= face_geometry.COLUMNS_FROM:
+        return FaceGeometry(v, f).areas()
+    t = gather(v, f)
+    return 0.5 * row_norm(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
 
 
 def normalise(x: np.ndarray) -> np.ndarray:
@@ -301,7 +304,12 @@ def interior_cosines(t: np.ndarray) -> list[np.ndarray]:
     from the three edge vectors and their lengths taken once (corner ``i`` between edge ``i``, which
     leaves it, and edge ``i - 1`` reversed: the same products and sums, bit for bit, as from the two
     vectors out of each corner)."""
-    return face_geometry.interior_cosines([[t[:, j, c] for c in range(3)] for j in range(3)])
+    if len(t) >= face_geometry.COLUMNS_FROM:
+        return face_geometry.interior_cosines([[t[:, j, c] for c in range(3)] for j in range(3)])
+    edge = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]     # edge i leaves corner i
+    length = [row_norm(e) for e in edge]
+    return [-np.einsum("ij,ij->i", edge[i], edge[i - 1]) / np.maximum(length[i] * length[i - 1], 1e-300)
+            for i in range(3)]
 
 
 def corner_sum(t: np.ndarray) -> np.ndarray:

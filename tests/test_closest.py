@@ -104,6 +104,9 @@ def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     faces = rng.integers(0, len(points), size=(6000, 3))
     faces[::13, 2] = faces[::13, 1]                                                # degenerate
     assert np.array_equal(min_angles(points, faces), triangle_angles(points, faces).min(axis=1), equal_nan=True)
+    # (below COLUMNS_FROM faces the row-wise path: the same values)
+    assert np.array_equal(min_angles(points, faces[:100]), min_angles(points, faces)[:100], equal_nan=True)
+    assert np.array_equal(triangle_angles(points, faces[:100]), triangle_angles(points, faces)[:100], equal_nan=True)
     # the interior angles from the two vectors out of each corner, as the report had them
     t = points[faces]
     by_corner = []
@@ -278,6 +281,7 @@ def test_the_column_wise_face_geometry_gives_the_row_wise_formulas():
     geometry = FaceGeometry(s, f)
     area, cot, grad, step = _row_wise_geometry(s, f, values, vel)
     assert np.array_equal(geometry.areas(), area) and np.array_equal(face_areas(s, f), area)
+    assert np.array_equal(face_areas(s, f[:100]), area[:100])       # (the row-wise path, under COLUMNS_FROM)
     assert area[-1] == 0 and (area[:-1] > 0).all()
     for got, want in zip(geometry.cotangents(), cot):
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
