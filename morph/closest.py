@@ -110,7 +110,10 @@ class ClosestPointIndex:
     source: 150 -> 92 ms, the same answers).
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, max_split: int = 48):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, max_split: int = 48, site_percentile: float = 50):
+        """``site_percentile``: the triangles' size (centroid to farthest corner) at this percentile is the
+        site radius ``R``, within ``SITE_SHARE`` of the diagonal, and not under the largest's over
+        ``max_split``."""
         from scipy.spatial import cKDTree
 
         self.vertices = np.asarray(vertices, dtype=np.float64)
@@ -123,7 +126,7 @@ class ClosestPointIndex:
         centroid = (c0 + c1 + c2) / 3
         radius = np.maximum(np.maximum(row_norm(c0 - centroid), row_norm(c1 - centroid)), row_norm(c2 - centroid))
         diagonal = float(np.linalg.norm(self.vertices.max(axis=0) - self.vertices.min(axis=0))) if len(tri) else 0.0
-        site_r = max(min(float(np.percentile(radius, 50)), SITE_SHARE * diagonal),
+        site_r = max(min(float(np.percentile(radius, site_percentile)), SITE_SHARE * diagonal),
                      float(radius.max()) / max_split, 1e-300)
         level = np.clip(np.ceil(radius / site_r).astype(np.int64), 1, max_split)
         sites, owner = [centroid[level == 1]], [np.flatnonzero(level == 1)]
@@ -136,7 +139,10 @@ class ClosestPointIndex:
         self.site_radius = radius / level      # per triangle: every point of it is this near one of its sites
         self.radius = float(self.site_radius.max())
         self.margin = 1e-9 * diagonal          # (rounding, in the bounds below)
-        self.tree = cKDTree(np.concatenate(sites), balanced_tree=False, compact_nodes=False)   # (built faster, queried as fast)
+        # (built faster; compact nodes or a balanced tree are queried faster on their own, spot's source
+        # sites at k = 16: 50.6 -> 35.4 or 31.8 ms, but in the refinement, whose coverage checks build an
+        # index every time, neither was clearly faster: -5% to +9% by mesh)
+        self.tree = cKDTree(np.concatenate(sites), balanced_tree=False, compact_nodes=False)
 
     def query(self, queries: np.ndarray, k: int = 16, exact: bool = True) -> Closest:
         """Closest points of ``queries (q, 3)``. ``exact=False``: the best of the ``k`` triangles of the

@@ -100,6 +100,13 @@ def frame_diagonal(mesh, lattice: Lattice) -> float:
     return float(np.linalg.norm(local.max(axis=0) - local.min(axis=0)))
 
 
+#: the lattice's closest-point index for :func:`uncovered_share` splits only triangles larger than this
+#: percentile of their sizes (the exact queries' answers do not depend on it; the index is built for every
+#: check, 7 to 10 a refinement, and fewer sites build faster: Male_Casual's check 27 -> 17 ms, spot's
+#: 18 -> 16, the same shares)
+UNCOVERED_SITE_PERCENTILE = 90
+
+
 def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarray | None = None) -> float:
     """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
     the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
@@ -112,7 +119,7 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarr
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces if faces is None else mesh.faces[faces], samples, seed=3)
     thr = 0.005 * frame_diagonal(mesh, lattice)
-    index = ClosestPointIndex(lattice.positions, lattice.faces)
+    index = ClosestPointIndex(lattice.positions, lattice.faces, site_percentile=UNCOVERED_SITE_PERCENTILE)
     d = index.query(pts, k=8, exact=False).distance
     far = np.flatnonzero(d > thr)
     if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the bound will do

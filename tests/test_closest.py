@@ -33,6 +33,10 @@ def test_closest_points_are_exact_on_a_mesh_of_big_and_small_faces():
     got = index.query(queries)
     want = _brute_distance(queries, vertices, faces)
     np.testing.assert_allclose(got.distance, want, rtol=0, atol=1e-12)
+    # bigger sites (fewer of them, as for the refinement's coverage checks): the same exact answers
+    coarse = ClosestPointIndex(vertices, faces, site_percentile=90)
+    assert len(coarse.owner) < len(index.owner)
+    np.testing.assert_allclose(coarse.query(queries).distance, want, rtol=0, atol=1e-12)
     # the point, face and barycentrics agree with each other
     on = np.einsum("ij,ijk->ik", got.bary, vertices[faces[got.face]])
     np.testing.assert_allclose(on, got.point, atol=1e-12)
