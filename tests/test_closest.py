@@ -34,7 +34,7 @@ def test_closest_points_are_exact_on_a_mesh_of_big_and_small_faces():
     want = _brute_distance(queries, vertices, faces)
     np.testing.assert_allclose(got.distance, want, rtol=0, atol=1e-12)
     # bigger sites (fewer of them, as for the refinement's coverage checks): the same exact answers
-    coarse = ClosestPointIndex(vertices, faces, site_percentile=90)
+    coarse = ClosestPointIndex(vertices, faces, site_percentile=99.5)
     assert len(coarse.owner) < len(index.owner)
     np.testing.assert_allclose(coarse.query(queries).distance, want, rtol=0, atol=1e-12)
     # the point, face and barycentrics agree with each other
