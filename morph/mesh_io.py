@@ -92,10 +92,17 @@ class SourceMesh:
         return np.stack([keys // n_w, keys % n_w], axis=1), inv.reshape(-1, 3)
 
     def face_normals(self) -> np.ndarray:
+        """Unit face normals ``(m, 3)`` (0 for a face without area), computed once (read-only)."""
+        return self._face_normals
+
+    @cached_property
+    def _face_normals(self) -> np.ndarray:
         tri = self.vertices[self.faces]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         length = np.linalg.norm(n, axis=1, keepdims=True)
-        return n / np.where(length > 0, length, 1.0)
+        n = n / np.where(length > 0, length, 1.0)
+        n.setflags(write=False)
+        return n
 
     @cached_property
     def _pseudo_normal_parts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
