@@ -156,21 +156,31 @@ class ClosestPointIndex:
         todo = np.arange(nq)
         n_sites = len(self.owner)
         kk = min(k, n_sites)
+        done = 0       # the nearest sites whose triangles are solved (a query asked again: its first ones)
         while len(todo):
             qt = gather(queries, todo)
             cd, ci = self.tree.query(qt, k=kk)
             cd = cd.reshape(len(todo), kk)
             cand = self.owner[ci.reshape(len(todo), kk)]
-            # the first candidate's triangle of each query bounds the distance (with the best so far) ...
-            t = np.take(self.tri, cand[:, 0], axis=0)
-            pt0, b0 = point_triangle(qt, t[:, 0], t[:, 1], t[:, 2])
             d = np.full((len(todo), kk), np.inf)
-            d[:, 0] = row_norm(pt0 - qt)
-            bound = np.minimum(d[:, 0], dist[todo]) + self.margin
+            if not done:
+                # the first candidate's triangle of each query bounds the distance ...
+                t = np.take(self.tri, cand[:, 0], axis=0)
+                pt0, b0 = point_triangle(qt, t[:, 0], t[:, 1], t[:, 2])
+                d[:, 0] = row_norm(pt0 - qt)
+                bound = np.minimum(d[:, 0], dist[todo]) + self.margin
+            else:
+                # ... or the best so far, where the first ``done`` sites' triangles are solved: only the
+                # sites beyond them are new, the same answers as solving all again (none of the first is
+                # nearer than the best of them; the exact queries of a refinement, replayed: spot 192 -> 147 ms,
+                # penguin 228 -> 186, LeePerrySmith 223 -> 186, the same answers)
+                pt0 = b0 = np.zeros((len(todo), 3))
+                bound = dist[todo] + self.margin
             # ... so only the triangles that can be nearer are solved (a triangle is no nearer than its
             # nearest site less its site radius), each (query, triangle) pair once: the sites of a split
             # triangle name it several times
             need = (cd - self.site_radius[cand] <= bound[:, None]) & (cand != cand[:, :1])
+            need[:, :done] = False
             r, c = np.nonzero(need)
             _, first, back = np.unique(r * len(self.faces) + cand[r, c], return_index=True, return_inverse=True)
             qu = gather(qt, r[first])
@@ -194,7 +204,7 @@ class ClosestPointIndex:
                 break
             # proven when the k-th site is farther than best distance + site radius
             todo = todo[cd[:, -1] < dist[todo] + self.radius]
-            kk = min(n_sites, kk * GROWTH)
+            done, kk = kk, min(n_sites, kk * GROWTH)
         return Closest(point, face, bary, dist)
 
 
