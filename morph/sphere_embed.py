@@ -30,6 +30,8 @@ velocities, averages over each vertex's faces, hardly move a squeezed limb's tip
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .sphere_stretch import relax_stretch
@@ -125,6 +127,14 @@ def _simplify(f: np.ndarray, v: np.ndarray):
     return rounds, cur, alive_face, vfaces
 
 
+def _unit(x: np.ndarray) -> np.ndarray:
+    """``normalise(x[None])[0]`` of one vector, bit for bit (the same squares, sum, root and quotients, in
+    Python floats: the split loop below calls it 30 000 times on the dumbbell's 9k vertices)."""
+    x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
+    length = max(math.sqrt(x0 * x0 + x1 * x1 + x2 * x2), 1e-300)
+    return np.array([x0 / length, x1 / length, x2 / length])
+
+
 def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
     """Where the split puts ``rm`` back beside ``keep``: a small step from ``keep`` along the bisector
     of the wedge its faces came from (valid for a small enough step, as ``keep``'s star is), then as far
@@ -155,7 +165,7 @@ def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
     reach = 0.5 * min(np.linalg.norm(a - p), np.linalg.norm(b - p))
     start = None
     for _ in range(60):
-        s[rm] = normalise((p + reach * direction)[None])[0]
+        s[rm] = _unit(p + reach * direction)
         if not sphere_flips(s, tri).any():
             start = s[rm].copy()
             break
@@ -164,7 +174,7 @@ def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
         return None
     step = 1.0
     for _ in range(20):
-        s[rm] = normalise((start + step * (goal - start))[None])[0]
+        s[rm] = _unit(start + step * (goal - start))
         if not sphere_flips(s, tri).any():
             return s[rm].copy()
         step *= 0.5

@@ -352,7 +352,8 @@ def scatter_sum(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of two ``(n, 3)`` arrays: ``np.cross``'s formula, bit for bit, about 4
     times faster (it moves axes and copies; this works on the columns)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    shape = a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape)   # (slow on small arrays)
+    out = np.empty(shape, dtype=np.result_type(a, b))
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
