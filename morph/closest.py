@@ -174,7 +174,7 @@ class ClosestPointIndex:
                 # sites beyond them are new, the same answers as solving all again (none of the first is
                 # nearer than the best of them; the exact queries of a refinement, replayed: spot 192 -> 147 ms,
                 # penguin 228 -> 186, LeePerrySmith 223 -> 186, the same answers)
-                pt0 = b0 = np.zeros((len(todo), 3))
+                pt0 = b0 = np.zeros((len(todo), 3))     # (never a winner: column 0 stays at inf)
                 bound = dist[todo] + self.margin
             # ... so only the triangles that can be nearer are solved (a triangle is no nearer than its
             # nearest site less its site radius), each (query, triangle) pair once: the sites of a split

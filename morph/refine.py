@@ -102,8 +102,8 @@ def frame_diagonal(mesh, lattice: Lattice) -> float:
 
 #: the lattice's closest-point index for :func:`uncovered_share` splits only triangles larger than this
 #: percentile of their sizes (the exact queries' answers do not depend on it; the index is built for every
-#: check, 7 to 10 a refinement, and fewer sites build faster: Male_Casual's check 27 -> 17 ms, spot's
-#: 18 -> 16, the same shares)
+#: check, 6 to 9 a refinement, and fewer sites build faster: a refinement's checks, replayed, spot 178 ->
+#: 127 ms, Male_Casual 209 -> 114, the same shares)
 UNCOVERED_SITE_PERCENTILE = 90
 
 

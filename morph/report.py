@@ -20,10 +20,10 @@ from __future__ import annotations
 import numpy as np
 
 from .closest import ClosestPointIndex, sample_surface
+from .face_geometry import COLUMNS_FROM, FaceGeometry
 from .lattice import CASE_NAMES, STATUS_NAMES, Lattice
 from .mesh_io import SourceMesh, topology
 from .spherical import gather, interior_cosines
-from .face_geometry import COLUMNS_FROM, FaceGeometry
 
 SAMPLES = 20000
 
@@ -35,8 +35,8 @@ def triangle_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def min_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Minimum interior angle ``(m,)`` in degrees: ``triangle_angles(...).min(axis=1)``, bit for bit
-    (the arc cosine of the largest cosine), four times as fast (its corners gathered coordinate by
-    coordinate, :class:`morph.face_geometry.FaceGeometry`)."""
+    (the arc cosine of the largest cosine), twice as fast; from ``COLUMNS_FROM`` faces on, its corners
+    gathered coordinate by coordinate (:class:`morph.face_geometry.FaceGeometry`: 16k faces 2.0 -> 1.5 ms)."""
     if len(faces) >= COLUMNS_FROM:
         return _least_angle(FaceGeometry(points, faces).interior_cosines())
     return least_angles(gather(points, faces))
