@@ -151,10 +151,12 @@ def _flipped_exact(points, faces, which, closest, normals_at) -> tuple[np.ndarra
     return np.einsum("ij,ij->i", _normals(t), normals_at(c.face, c.bary)) < 0, c.distance
 
 
-def flipped_faces(placed: tuple, faces: np.ndarray, closest, mesh) -> np.ndarray:
+def flipped_faces(placed: tuple, faces: np.ndarray, closest, mesh, which: np.ndarray | None = None) -> np.ndarray:
     """The faces of a lattice placed on the source ``mesh`` (``placed``: positions, source face,
-    barycentrics) that the repair counts as flipped (the report's test)."""
-    return _flipped(placed[0], placed[1], faces, np.arange(len(faces)), closest, mesh.face_normals(), mesh.normals_at)
+    barycentrics) that the repair counts as flipped (the report's test), of all faces or of those
+    ``which`` (indices; each face's answer is its own, whatever else is asked with it)."""
+    which = np.arange(len(faces)) if which is None else which
+    return _flipped(placed[0], placed[1], faces, which, closest, mesh.face_normals(), mesh.normals_at)
 
 
 def _grid_spacing(verts, q, adj) -> np.ndarray:
@@ -401,7 +403,7 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
 
 def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
                  passes: int = 24, align: bool = False, diagonal: float | None = None,
-                 creases=None) -> tuple[tuple, dict]:
+                 creases=None, flipped: np.ndarray | None = None) -> tuple[tuple, dict]:
     """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere, and ``placed``:
     ``place(q)``, where ``place(q) -> (positions, face, bary)`` puts directions on the source ``mesh``
     (``closest`` is its closest-point index);
@@ -414,7 +416,9 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     ``creases`` (a :class:`morph.creases.CreaseArcs` of the map): the crease round instead (module doc),
     with ``{"straddling_before", "straddling_after", ...}`` in place of the misaligned counts;
     ``diagonal``: its unit of length (that of the source's box in the lattice frame, so that a rotated
-    copy takes the same moves; the source's own by default)."""
+    copy takes the same moves; the source's own by default). ``flipped`` (not for the alignment and
+    crease rounds): :func:`flipped_faces` of ``placed``, where the caller has it (a full test is 50-140 ms
+    at 64x128); it is left holding that of the returned placement."""
     from functools import partial
 
     from scipy.sparse import coo_matrix
@@ -436,8 +440,10 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     n = len(q)
     pos, sface, sbary = (x.copy() for x in placed)
     # (the alignment round checks the faces it moves exactly, at the end)
-    flipped = (np.zeros(len(faces), dtype=bool) if align else
-               _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals, mesh.normals_at))
+    if align:
+        flipped = np.zeros(len(faces), dtype=bool)
+    elif flipped is None:
+        flipped = _flipped(pos, sface, faces, np.arange(len(faces)), closest, source_normals, mesh.normals_at)
     before = int(flipped.sum())
     incidence = face_incidence(faces, n)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])

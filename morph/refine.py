@@ -54,7 +54,7 @@ import numpy as np
 from .attributes import attributes_at
 from .closest import ClosestPointIndex
 from .errors import MorphInputError
-from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, unit_points
+from .lattice import STATUS_DESTINATION, STATUS_PINNED, STATUS_REFINED, Lattice, faces_touching, unit_points
 from .flip_repair import MIN_ANGLE_DEG, corner_cosines, flipped_faces, repair_flips
 from .creases import CreaseArcs
 from .hole_plugs import HolePlugs
@@ -463,10 +463,11 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density,
     the rounds' stats and times, and ``"sphere_folds"``: lattice faces folded on the sphere (0)."""
     faces = lattice.faces
     qr = q.copy()
-    out, mend = repair_flips(qr, placed, faces, place, closest, mesh, movable)
+    flipped = flipped_faces(placed, faces, closest, mesh)     # (kept up to date by the repair)
+    out, mend = repair_flips(qr, placed, faces, place, closest, mesh, movable, flipped=flipped)
     mend["local_relax"] = None
     if mend["flipped_after"]:
-        out, mend, qr = _relax_around_flips(qr, out, mend, lattice, place, closest, mesh, movable, density)
+        out, mend, qr = _relax_around_flips(qr, out, mend, lattice, place, closest, mesh, movable, density, flipped)
     # last, the triangles still turned away from the surface
     t0 = time.perf_counter()
     out, mend["align"] = repair_flips(qr, out, faces, place, closest, mesh, movable, passes=ALIGN_PASSES, align=True,
@@ -482,11 +483,12 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density,
     return out, mend
 
 
-def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, movable, density):
-    """:func:`_repair`'s local step: ``(placement, stats, directions)``, the relaxed ones where kept."""
+def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, movable, density, flipped):
+    """:func:`_repair`'s local step: ``(placement, stats, directions)``, the relaxed ones where kept;
+    ``flipped``: :func:`flipped_faces` of ``out``."""
     faces = lattice.faces
     region = np.zeros(len(qr), dtype=bool)
-    region[faces[flipped_faces(out, faces, closest, mesh)].ravel()] = True
+    region[faces[flipped].ravel()] = True
     adj = spherical.adjacency(faces, len(qr))
     # the widest of 1..LOCAL_RELAX_RINGS rings around them that holds at most LOCAL_RELAX_MAX_SHARE
     rings = 0
@@ -501,7 +503,12 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
         return out, mend, qr
     q2, placed2, _ = relax_density(qr, out, faces, place, density, region & movable,
                                    unit_points(lattice.rows, lattice.cols), iterations=LOCAL_RELAX_ITERATIONS)
-    out2, mend2 = repair_flips(q2, placed2, faces, place, closest, mesh, movable)
+    # (the flip test again only where the relaxation moved a corner)
+    flipped2 = flipped.copy()
+    moved = (q2 != qr).any(axis=1) | (placed2[0] != out[0]).any(axis=1) | (placed2[1] != out[1])
+    near = faces_touching(faces, moved, len(qr))
+    flipped2[near] = flipped_faces(placed2, faces, closest, mesh, near)
+    out2, mend2 = repair_flips(q2, placed2, faces, place, closest, mesh, movable, flipped=flipped2)
     if mend2["flipped_after"] >= mend["flipped_after"]:
         return out, mend, qr
     mend2["local_relax"] = {"points_share": share, "rings": rings, "kept": True, "flipped_before": mend["flipped_after"]}

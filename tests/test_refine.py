@@ -8,6 +8,7 @@ import pytest
 
 from morph.closest import ClosestPointIndex, sample_surface
 from morph.errors import MorphInputError
+from morph.flip_repair import flipped_faces
 from morph.fit import fit
 from morph.mesh_io import Material, SourceMesh, load_mesh
 from morph.report import fit_report
@@ -179,6 +180,38 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
     # no round leaves the grid folded on the sphere (the alignment round's undoing of one corner beside
     # a neighbour that kept its move left one fold on spot)
     assert mend["sphere_folds"] == 0
+
+
+def test_the_flip_mask_the_repair_keeps_is_the_full_flip_test(assets, monkeypatch):
+    """The repair keeps the report's flip test of its lattice up to date (``flipped=``), and the local
+    relaxation around what it leaves tests again only the faces it moved: the masks are those of a full
+    test, face by face (the penguin leaves the repair with flips, so both paths run)."""
+    from morph import refine as refine_module
+
+    mesh = load_mesh(assets / "odedstein_meshes/penguin/penguin.obj")
+    closest = ClosestPointIndex(mesh.vertices, mesh.faces)
+    seen = []
+    original = refine_module.repair_flips
+
+    def checked(q, placed, faces, place, closest_, mesh_, movable, **kw):
+        given = kw.get("flipped")     # (the fit's own source and index: it works in the lattice frame)
+        if given is not None:
+            assert np.array_equal(given, flipped_faces(placed, faces, closest_, mesh_))
+        out, stats = original(q, placed, faces, place, closest_, mesh_, movable, **kw)
+        if given is not None:
+            assert np.array_equal(given, flipped_faces(out, faces, closest_, mesh_))
+            assert int(given.sum()) == stats["flipped_after"]
+            seen.append(stats["flipped_after"])
+        return out, stats
+    monkeypatch.setattr(refine_module, "repair_flips", checked)
+    res = fit(mesh, FitSettings(refine=True))
+    assert len(seen) == 2 and res.stats.refine["flip_repair"]["local_relax"]["kept"], seen
+    # one face's answer is its own, whatever is asked with it
+    lat = fit(mesh, FitSettings(refine=False)).lattice     # (the paper's lattice: 600 flipped)
+    placed = (lat.positions, lat.face, lat.bary)
+    full = flipped_faces(placed, lat.faces, closest, mesh)
+    some = np.random.default_rng(3).choice(len(lat.faces), 500, replace=False)
+    assert full.sum() > 100 and np.array_equal(flipped_faces(placed, lat.faces, closest, mesh, some), full[some])
 
 
 @pytest.mark.parametrize("shape", ["gem", "box"])
@@ -387,7 +420,6 @@ def test_a_body_that_plugs_a_hole_is_covered_where_it_shows(monkeypatch):
     import trimesh
 
     import morph.hole_plugs as hole_plugs
-    from morph.flip_repair import flipped_faces
 
     head, eye = _plugged_ball()
     both = trimesh.util.concatenate([head, eye])
