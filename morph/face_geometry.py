@@ -55,7 +55,6 @@ class FaceGeometry:
     (``area2``), each worked out once asked."""
 
     def __init__(self, v: np.ndarray, f: np.ndarray):
-        self.f = f
         self.index = [np.ascontiguousarray(f[:, k]) for k in range(3)]
         self.corners = self.gather(v)
         self._edges: dict = {}

@@ -508,7 +508,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
             if taken.any():
                 moved[taken] = True
                 settled[taken] = False
-                settled[adj[np.flatnonzero(taken)].indices] = False
+                settled[csr_rows(adj, np.flatnonzero(taken))[1]] = False
                 # (the alignment round's flips: checked at the end)
                 refresh(faces_touching(faces, taken, n), flips=not align)
             c = count()

@@ -443,9 +443,10 @@ def untangle(s: np.ndarray, f: np.ndarray, adj, allowed: np.ndarray, passes: int
 def _untangle(s, f, adj, allowed, passes: int = 30, flips=None):
     """:func:`untangle`, and the folded faces of the map it returns (``sphere_flips``; ``flips``: those
     of ``s``, where known). After a pass only the faces around the moved corners are tested again."""
+    from .lattice import faces_touching     # (lattice imports this module)
+
     s = s.copy()
     flips = sphere_flips(s, f) if flips is None else flips.copy()
-    corner = [np.ascontiguousarray(f[:, k]) for k in range(3)]
     for p in range(passes):
         bad = flips & ~allowed
         if not bad.any():
@@ -456,7 +457,7 @@ def _untangle(s, f, adj, allowed, passes: int = 30, flips=None):
             mask = dilate(adj, mask, 1)   # (the corners of a face are each other's neighbours)
         idx = np.flatnonzero(mask)
         s[idx] = normalise(adj[idx] @ s)
-        near = np.flatnonzero(np.take(mask, corner[0]) | np.take(mask, corner[1]) | np.take(mask, corner[2]))
+        near = faces_touching(f, mask, len(s))
         flips[near] = sphere_flips(s, f[near])
     return None, None
 
@@ -523,8 +524,7 @@ def equalise_density(s: np.ndarray, f: np.ndarray, weight: np.ndarray, iteration
         excess = phi - (m * phi).sum() / m.sum()
         psi = shifted_solver(k, 1e-8 * m)(-m * excess)
         # the faces' gradients times their areas, summed at their corners
-        vel = np.stack([np.bincount(f.ravel(), weights=np.repeat(g * a, 3), minlength=n)
-                        for g in geometry.gradient(psi)], axis=1)
+        vel = np.stack([scatter_sum(f.ravel(), np.repeat(g * a, 3), n) for g in geometry.gradient(psi)], axis=1)
         vel /= np.maximum(3 * m, 1e-300)[:, None]
         vel -= np.einsum("ij,ij->i", vel, s)[:, None] * s          # tangent to the sphere
         folded_before = sphere_flips(s, f) if folded is None else folded
