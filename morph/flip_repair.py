@@ -403,7 +403,7 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
 
 def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
                  passes: int = 24, align: bool = False, diagonal: float | None = None,
-                 creases=None, flipped: np.ndarray | None = None) -> tuple[tuple, dict]:
+                 creases=None, flipped: np.ndarray | None = None, give_up_at: int | None = None) -> tuple[tuple, dict]:
     """Module doc. ``q (n, 3)``: the lattice's directions on the map's sphere, and ``placed``:
     ``place(q)``, where ``place(q) -> (positions, face, bary)`` puts directions on the source ``mesh``
     (``closest`` is its closest-point index);
@@ -418,7 +418,10 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     ``diagonal``: its unit of length (that of the source's box in the lattice frame, so that a rotated
     copy takes the same moves; the source's own by default). ``flipped`` (not for the alignment and
     crease rounds): :func:`flipped_faces` of ``placed``, where the caller has it (a full test is 50-140 ms
-    at 64x128); it is left holding that of the returned placement."""
+    at 64x128); it is left holding that of the returned placement. ``give_up_at``: where the flipped-only
+    round leaves at least this many flipped, the thin round is not run (``"gave_up": True``): for a caller
+    that only keeps a repair leaving fewer (the thin round can leave more or fewer; where it would have
+    left fewer, this gives up a repair the caller would have kept)."""
     from functools import partial
 
     from scipy.sparse import coo_matrix
@@ -526,6 +529,10 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     thin_before = int(thin.sum())
     if not align:
         p = run(lambda: flipped, lambda: int(flipped.sum()), passes) if flipped.any() else 0
+        if give_up_at is not None and flipped.sum() >= give_up_at:
+            return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
+                                         "thin_before": thin_before, "thin_after": int(thin.sum()),
+                                         "moved": int(moved.sum()), "passes": p, "thin_passes": 0, "gave_up": True}
         # then the thin triangles (and any flipped one a move leaves): a flip weighs more than any thin one
         p2 = run(lambda: flipped | thin, lambda: len(faces) * int(flipped.sum()) + int(thin.sum()), passes)
         return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),

@@ -485,7 +485,10 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density,
 
 def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, movable, density, flipped):
     """:func:`_repair`'s local step: ``(placement, stats, directions)``, the relaxed ones where kept;
-    ``flipped``: :func:`flipped_faces` of ``out``."""
+    ``flipped``: :func:`flipped_faces` of ``out``. The repair after the relaxation gives up before its
+    thin round where its flipped-only round leaves no fewer flipped than before (``give_up_at``): the
+    relaxation is then not kept (blub, Male_Casual: the thin round not run took 120-570 ms a fit on a
+    contended host; the same 16 lattices, md5)."""
     faces = lattice.faces
     region = np.zeros(len(qr), dtype=bool)
     region[faces[flipped].ravel()] = True
@@ -508,7 +511,8 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
     moved = (q2 != qr).any(axis=1) | (placed2[0] != out[0]).any(axis=1) | (placed2[1] != out[1])
     near = faces_touching(faces, moved, len(qr))
     flipped2[near] = flipped_faces(placed2, faces, closest, mesh, near)
-    out2, mend2 = repair_flips(q2, placed2, faces, place, closest, mesh, movable, flipped=flipped2)
+    out2, mend2 = repair_flips(q2, placed2, faces, place, closest, mesh, movable, flipped=flipped2,
+                               give_up_at=mend["flipped_after"])
     if mend2["flipped_after"] >= mend["flipped_after"]:
         return out, mend, qr
     mend2["local_relax"] = {"points_share": share, "rings": rings, "kept": True, "flipped_before": mend["flipped_after"]}

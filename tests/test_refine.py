@@ -214,6 +214,35 @@ def test_the_flip_mask_the_repair_keeps_is_the_full_flip_test(assets, monkeypatc
     assert full.sum() > 100 and np.array_equal(flipped_faces(placed, lat.faces, closest, mesh, some), full[some])
 
 
+def test_the_repair_after_a_local_relaxation_gives_up_only_where_it_would_not_be_kept(assets, monkeypatch):
+    """blub's repair leaves flips on its tail; the repair after the relaxation around them gives up
+    before its thin round where its flipped-only round leaves no fewer (``give_up_at``), and the whole
+    repair, run on a copy, leaves no fewer either: the relaxation is rejected as it was."""
+    from morph import refine as refine_module
+
+    mesh = load_mesh(assets / "keenan_crane/blub/blub_triangulated.obj")
+    original = refine_module.repair_flips
+    calls = []
+
+    def checked(q, placed, faces, place, closest_, mesh_, movable, **kw):
+        limit = kw.get("give_up_at")
+        if limit is not None:
+            kw_full = dict(kw, give_up_at=None, flipped=kw["flipped"].copy())
+            _, full = original(q.copy(), placed, faces, place, closest_, mesh_, movable, **kw_full)
+        out, stats = original(q, placed, faces, place, closest_, mesh_, movable, **kw)
+        if limit is not None:
+            calls.append((limit, stats, full))
+        return out, stats
+    monkeypatch.setattr(refine_module, "repair_flips", checked)
+    res = fit(mesh, FitSettings(refine=True))
+    assert len(calls) == 1, calls
+    limit, stats, full = calls[0]
+    assert stats.get("gave_up") and stats["thin_passes"] == 0 and stats["flipped_after"] >= limit > 0, stats
+    assert full["thin_passes"] > 0 and full["flipped_after"] >= limit, full
+    assert res.stats.refine["flip_repair"]["local_relax"]["kept"] is False
+    assert res.stats.refine["flip_repair"]["flipped_after"] == limit
+
+
 @pytest.mark.parametrize("shape", ["gem", "box"])
 def test_lattice_points_go_onto_the_creases_of_a_faceted_model(shape, monkeypatch):
     """A faceted model (an icosahedron split once and squashed, 80 flat faces 20 degrees apart; a
