@@ -184,8 +184,12 @@ def relax_stretch(s: np.ndarray, f: np.ndarray, v: np.ndarray, sweeps: int = 5,
             ys = np.concatenate(trials)
             eys = np.bincount(st.trial_owner, weights=_star_energy(np.take(ys, st.owner, axis=1), b, c, bc, st.l2, st.w)[0].ravel(),
                               minlength=ys.shape[0] * ys.shape[1]).reshape(ys.shape[:2])
-            for k, (y, ey) in enumerate(zip(ys, eys)):
-                better = (ey < best_e) & moving[k // len(STEPS)]
-                best_e[better], best_x[better] = ey[better], y[better]
+            # (the first of the lowest, where it is below the star's energy now: as taking them in order)
+            eys[:len(STEPS)][:, ~moving[0]] = np.inf
+            eys[len(STEPS):][:, ~moving[1]] = np.inf
+            k = np.argmin(eys, axis=0)
+            cols = np.arange(len(k))
+            better = eys[k, cols] < best_e
+            best_x[better] = ys[k[better], cols[better]]
             s[st.ids] = best_x
     return s
