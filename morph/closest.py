@@ -144,9 +144,12 @@ class ClosestPointIndex:
         # index every time, neither was clearly faster: -5% to +9% by mesh)
         self.tree = cKDTree(np.concatenate(sites), balanced_tree=False, compact_nodes=False)
 
-    def query(self, queries: np.ndarray, k: int = 16, exact: bool = True) -> Closest:
+    def query(self, queries: np.ndarray, k: int = 16, exact: bool = True, within: float | None = None) -> Closest:
         """Closest points of ``queries (q, 3)``. ``exact=False``: the best of the ``k`` triangles of the
-        nearest sites only, without the proof (queries far from the surface stay cheap)."""
+        nearest sites only, without the proof (queries far from the surface stay cheap). ``within``: the
+        answer is exact only where the distance is at most ``within``; elsewhere it is the best found, and
+        more than ``within`` for sure (the search stops once no triangle left can be within it: whether a
+        point lies within a distance, without the far points' slow proofs)."""
         queries = np.asarray(queries, dtype=np.float64)
         nq = len(queries)
         dist = np.full(nq, np.inf)
@@ -203,7 +206,8 @@ class ClosestPointIndex:
             if kk >= n_sites or not exact:
                 break
             # proven when the k-th site is farther than best distance + site radius
-            todo = todo[cd[:, -1] < dist[todo] + self.radius]
+            todo = todo[cd[:, -1] < (dist[todo] if within is None else
+                                     np.minimum(dist[todo], within + self.margin)) + self.radius]
             done, kk = kk, min(n_sites, kk * GROWTH)
         return Closest(point, face, bary, dist)
 

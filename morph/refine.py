@@ -123,7 +123,7 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarr
     d = index.query(pts, k=8, exact=False).distance
     far = np.flatnonzero(d > thr)
     if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the bound will do
-        d[far] = index.query(pts[far]).distance
+        d[far] = index.query(pts[far], within=thr).distance     # (only whether within thr counts)
     return float((d > thr).mean())
 
 

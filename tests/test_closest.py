@@ -44,6 +44,13 @@ def test_closest_points_are_exact_on_a_mesh_of_big_and_small_faces():
     # without the proof, an upper bound that is exact for most
     rough = index.query(queries, k=4, exact=False).distance
     assert (rough >= want - 1e-12).all()
+    # exact within a distance, and past it for sure beyond it (the coverage checks' question)
+    for within in (0.01, 0.2):
+        near = coarse.query(queries, within=within).distance
+        inside = want <= within
+        assert 0 < inside.sum() < len(want)
+        np.testing.assert_allclose(near[inside], want[inside], rtol=0, atol=1e-12)
+        assert (near[~inside] > within).all() and (near >= want - 1e-12).all()
 
 
 def test_locate_finds_the_face_that_contains_each_direction():
