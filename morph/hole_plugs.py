@@ -16,7 +16,10 @@ hole no left-out body plugs (an open neck) keeps its fan. Nothing moves on meshe
 Measured on Suzanne at 64x128: Chamfer 0.106% -> 0.076% of the diagonal, F-score at 0.5% 0.960 -> 0.982,
 uncovered area 4.5% -> 3.0%, normals 8.6 -> 8.2 degrees, no flipped face. The hidden two thirds of each
 eye lie up to 3.0% of the diagonal from the outer envelope (head and visible eyes), which bounds the
-Hausdorff distance of any lattice on that envelope (3.47%).
+Hausdorff distance of any lattice on that envelope (3.47%). A closed lattice cannot reach them without
+folding: each socket's rim lies on its eye (within 0.02-0.36% of the diagonal), so a sheet into the
+eye's hidden part must run between rim and eye and come back out along the eye, and that inner sheet
+faces the eye (flipped triangles by the report's test).
 """
 
 from __future__ import annotations
