@@ -17,7 +17,9 @@ their stretch optimisation after each level (:mod:`morph.sphere_stretch`):
    removed vertex back a small step from the vertex it was merged into, along the bisector of the
    wedge its faces came from (a valid star stays valid under a small enough split), then as far toward
    the mean of its neighbours as every face around the two stays counter-clockwise: the map is
-   one-to-one at every step. After each level the map of that level is relaxed toward a low stretch
+   one-to-one at every step. A round's collapses touch no vertex twice, so its splits are independent
+   and are placed together (:func:`_split_positions`: each gets what it would one at a time; the
+   synthetic dumbbell's 9218 vertices, 44 levels: 3.6 -> 2.1 s with the simplification's edges keyed). After each level the map of that level is relaxed toward a low stretch
    (both ways) of its faces on the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS``
    sweeps): a level's faces are never tiny, so the relaxation is well resolved, and the next level
    starts from a balanced map.
@@ -30,12 +32,10 @@ velocities, averages over each vertex's faces, hardly move a squeezed limb's tip
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .sphere_stretch import relax_stretch
-from .spherical import cross, normalise, sorted_unique, sphere_flips
+from .spherical import cross, gather, normalise, sorted_unique, sphere_flips
 
 #: stretch relaxation sweeps after each level (1 or 6 fitted Male_Casual and Triceratops no better than 3,
 #: measured with the map's stretch alone in the energy)
@@ -70,7 +70,7 @@ def _simplify(f: np.ndarray, v: np.ndarray):
         for a in face:
             vfaces[a].add(k)
     nbr = [set() for _ in range(n)]
-    for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]):
+    for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).tolist():
         nbr[a].add(b)
         nbr[b].add(a)
     alive = n
@@ -78,15 +78,17 @@ def _simplify(f: np.ndarray, v: np.ndarray):
     while alive > 4:
         fa = cur[alive_face]
         e = np.concatenate([fa[:, [0, 1]], fa[:, [1, 2]], fa[:, [2, 0]]])
-        e = np.unique(np.sort(e, axis=1), axis=0)
+        # (the distinct edges in the order of ``np.unique(..., axis=0)``, by one key each: faster)
+        key = sorted_unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
+        e = np.stack([key // n, key % n], axis=1)
         # shortest first; lengths equal to 1e-6 (the many equal edges of a symmetric low-poly model) in
         # the order of their vertices, so that a copy whose lengths differ in the last bits (turned, or
         # on the fit's grid, :mod:`morph.fit_frame`, which rounds to 1e-9) collapses the same edges
         length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
         order = np.lexsort((e[:, 1], e[:, 0], np.round(length / max(length.max(), 1e-300) * 1e6)))
-        touched = np.zeros(n, dtype=bool)
+        touched = [False] * n
         done = []
-        for a, b in e[order]:
+        for a, b in e[order].tolist():
             if alive <= 4:
                 break
             if touched[a] or touched[b]:
@@ -127,58 +129,98 @@ def _simplify(f: np.ndarray, v: np.ndarray):
     return rounds, cur, alive_face, vfaces
 
 
-def _unit(x: np.ndarray) -> np.ndarray:
-    """``normalise(x[None])[0]`` of one vector, bit for bit (the same squares, sum, root and quotients, in
-    Python floats: the split loop below calls it 30 000 times on the dumbbell's 9k vertices)."""
-    x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
-    length = max(math.sqrt(x0 * x0 + x1 * x1 + x2 * x2), 1e-300)
-    return np.array([x0 / length, x1 / length, x2 / length])
+def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of ``(k, 3)`` arrays, summed in the order of the corners (as Python floats
+    would be; not BLAS's fused products, which differ in the last bit and not alike on every machine)."""
+    return (x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1]) + x[:, 2] * y[:, 2]
 
 
-def _split_position(s, keep, shared, renamed_face, rm, goal, tri):
-    """Where the split puts ``rm`` back beside ``keep``: a small step from ``keep`` along the bisector
-    of the wedge its faces came from (valid for a small enough step, as ``keep``'s star is), then as far
-    toward ``goal`` as every face in ``tri`` stays wound counter-clockwise; ``None`` if nothing is."""
-    p = s[keep]
-    third = [int(next(c for c in face if c not in (keep, rm))) for face in shared]
-    a, b = s[third[0]], s[third[1]]
-    e1 = a - (a @ p) * p
-    e1 /= max(np.linalg.norm(e1), 1e-300)
+def _ring_sums(s: np.ndarray, rings: list) -> np.ndarray:
+    """Per ring of vertex ids, the sum of their rows of ``s``, added one after the other (as
+    ``s[ring].mean(0)`` adds them, bit for bit; ``np.add.reduceat`` does not)."""
+    size = np.array([len(r) for r in rings])
+    ids = np.zeros((len(rings), size.max()), dtype=np.int64)
+    for k, r in enumerate(rings):
+        ids[k, :len(r)] = r
+    x = gather(s, ids)
+    total = x[:, 0].copy()
+    for j in range(1, ids.shape[1]):
+        more = size > j
+        total[more] += x[more, j]
+    return total
+
+
+def _angle(x, e1, e2) -> np.ndarray:
+    """Angles in ``[0, 2 pi)`` of the rows ``x`` in the planes of the frames ``(e1, e2)``."""
+    return np.arctan2(_dot(x, e2), _dot(x, e1)) % (2 * np.pi)
+
+
+def _first_without_folds(s, rm, faces, owner, trial, tries: int, shrink):
+    """For each split ``k`` (removed vertex ``rm[k]``, the faces ``faces[owner == k]`` around it), the
+    first of ``tries`` trial positions ``trial(k_active)`` that folds none of its faces, tried for all
+    splits at once; ``(found, positions)``. ``shrink(k_active)`` is told which splits go on to the next
+    try (and changes what ``trial`` gives them)."""
+    found = np.zeros(len(rm), dtype=bool)
+    pos = np.zeros((len(rm), 3))
+    active = np.arange(len(rm))
+    for _ in range(tries):
+        if not len(active):
+            break
+        x = trial(active)
+        s[rm[active]] = x
+        keep_faces = np.isin(owner, active)
+        bad = np.zeros(len(rm), dtype=bool)
+        bad[owner[keep_faces][sphere_flips(s, faces[keep_faces])]] = True
+        ok = ~bad[active]
+        found[active[ok]], pos[active[ok]] = True, x[ok]
+        active = active[~ok]
+        shrink(active)
+    return found, pos
+
+
+def _split_positions(s, keep, rm, shared, renamed, goal, tri, owner):
+    """Where the splits of one level put their removed vertices ``rm (k,)`` back beside ``keep (k,)``,
+    all at once: a small step from ``keep`` along the bisector of the wedge its faces came from
+    (``shared (k, 2, 3)``, the two faces the collapse removed; ``renamed (k, 3)``, a face it renamed, -1
+    where none), halved until no face around ``rm`` folds (``tri``, owned by split ``owner``; valid for
+    a small enough step, as ``keep``'s star is), then as far toward ``goal (k, 3)`` as they all stay wound
+    counter-clockwise; ``None`` if a split finds no place. The splits of one level are independent (a
+    round of collapses touches no vertex twice), so each gets what it would one at a time."""
+    p = gather(s, keep)
+    third = shared[(shared != keep[:, None, None]) & (shared != rm[:, None, None])].reshape(len(rm), 2)
+    a, b = gather(s, third[:, 0]), gather(s, third[:, 1])
+    e1 = a - _dot(a, p)[:, None] * p
+    e1 /= np.maximum(np.sqrt(_dot(e1, e1)), 1e-300)[:, None]
     e2 = cross(p, e1)
     # only the faces around ``rm`` change with it: the others are tested once
-    moving = (tri == rm).any(axis=1)
+    moving = (tri == rm[owner][:, None]).any(axis=1)
     if sphere_flips(s, tri[~moving]).any():
         return None
-    tri = tri[moving]
+    tri, owner = tri[moving], owner[moving]
+    tb = _angle(b, e1, e2)
+    ref = 0.5 * tb
+    has = np.flatnonzero(renamed[:, 0] >= 0)
+    if len(has):
+        r = renamed[has]
+        others = r[(r != keep[has, None]) & (r != rm[has, None])].reshape(len(has), 2)
+        ref[has] = _angle(0.5 * (gather(s, others[:, 0]) + gather(s, others[:, 1])) - p[has], e1[has], e2[has])
+    mid = np.where((0 < ref) & (ref < tb), 0.5 * tb, 0.5 * (tb + 2 * np.pi))
+    direction = np.cos(mid)[:, None] * e1 + np.sin(mid)[:, None] * e2
+    reach = 0.5 * np.minimum(np.sqrt(_dot(a - p, a - p)), np.sqrt(_dot(b - p, b - p)))
 
-    def angle(x):
-        return float(np.arctan2(x @ e2, x @ e1)) % (2 * np.pi)
-
-    tb = angle(b)
-    if renamed_face is not None:
-        others = [c for c in renamed_face if c not in (keep, rm)]
-        ref = angle(0.5 * (s[others[0]] + s[others[1]]) - p)
-    else:
-        ref = 0.5 * tb
-    mid = 0.5 * tb if 0 < ref < tb else 0.5 * (tb + 2 * np.pi)
-    direction = np.cos(mid) * e1 + np.sin(mid) * e2
-    reach = 0.5 * min(np.linalg.norm(a - p), np.linalg.norm(b - p))
-    start = None
-    for _ in range(60):
-        s[rm] = _unit(p + reach * direction)
-        if not sphere_flips(s, tri).any():
-            start = s[rm].copy()
-            break
-        reach *= 0.5
-    if start is None:
+    def halve_reach(active):
+        reach[active] *= 0.5
+    found, start = _first_without_folds(s, rm, tri, owner, lambda k: normalise(p[k] + reach[k][:, None] * direction[k]),
+                                        60, halve_reach)
+    if not found.all():
         return None
-    step = 1.0
-    for _ in range(20):
-        s[rm] = _unit(start + step * (goal - start))
-        if not sphere_flips(s, tri).any():
-            return s[rm].copy()
-        step *= 0.5
-    return start
+    step = np.ones(len(rm))
+
+    def halve_step(active):
+        step[active] *= 0.5
+    found, pos = _first_without_folds(s, rm, tri, owner, lambda k: normalise(start[k] + step[k][:, None] * (goal[k] - start[k])),
+                                      20, halve_step)
+    return np.where(found[:, None], pos, start)
 
 
 def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
@@ -195,6 +237,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
     s = np.zeros((n, 3))
     s[ids] = _tetrahedron(cur[alive_face], ids)
     for done in reversed(rounds):
+        splits, faces_around = [], []
         for rm, keep, renamed, shared in reversed(done):
             for k in renamed:
                 cur[k][cur[k] == keep] = rm
@@ -206,14 +249,19 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
                     vfaces[c].add(k)
             fan = np.concatenate([renamed, shared])
             ring = sorted_unique(cur[fan])
-            ring = ring[(ring != rm)]
             around = sorted_unique(np.concatenate([fan, np.array(sorted(vfaces[keep]), dtype=np.int64)]))
-            tri = cur[around]
-            pos = _split_position(s, keep, cur[shared], cur[renamed[0]] if len(renamed) else None, rm,
-                                  normalise(s[ring].mean(0)[None])[0], tri)
-            if pos is None:
-                return None
-            s[rm] = pos
+            splits.append((rm, keep, cur[shared], cur[renamed[0]].copy() if len(renamed) else np.full(3, -1), ring[ring != rm]))
+            faces_around.append(cur[around])
+        # (all the level's splits at once: they are independent)
+        rm, keep = np.array([x[0] for x in splits]), np.array([x[1] for x in splits])
+        rings = [x[4] for x in splits]
+        goal = normalise(_ring_sums(s, rings) / np.array([len(r) for r in rings])[:, None])
+        owner = np.repeat(np.arange(len(splits)), [len(t) for t in faces_around])
+        pos = _split_positions(s, keep, rm, np.stack([x[2] for x in splits]), np.stack([x[3] for x in splits]), goal,
+                               np.concatenate(faces_around), owner)
+        if pos is None:
+            return None
+        s[rm] = pos
         # relax this level's map toward a low stretch of its faces on the coarse shape
         fl = cur[alive_face]
         sub = sorted_unique(fl)

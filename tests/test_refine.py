@@ -308,6 +308,31 @@ def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding
 
 
 
+def test_the_splits_of_one_level_are_independent():
+    """The embedding places a level's vertex splits together (``_split_positions``), which gives each
+    what it would get one at a time only because no split's faces hold another split's removed vertex
+    (a round of collapses touches no vertex twice): on a capsule, round by round, each removed vertex's
+    neighbours after its split and its kept vertex's are no other split's removed vertex."""
+    import trimesh
+
+    from morph.sphere_embed import _simplify
+
+    m = trimesh.creation.capsule(height=1.6, radius=0.08, count=[24, 24])
+    f = np.asarray(m.faces)
+    rounds, cur, alive_face, _ = _simplify(f, np.asarray(m.vertices))
+    assert len(rounds) > 5 and max(len(r) for r in rounds) > 20
+    for done in reversed(rounds):      # (undo the collapses as the embedding does)
+        for rm, keep, renamed, shared in reversed(done):
+            for k in renamed:
+                cur[k][cur[k] == keep] = rm
+            alive_face[shared] = True
+        faces = cur[alive_face]
+        removed = np.array([x[0] for x in done])
+        for rm, keep, _, _ in done:
+            star = np.unique(faces[(faces == rm).any(axis=1) | (faces == keep).any(axis=1)])
+            assert not np.isin(np.setdiff1d(removed, [rm]), star).any()
+
+
 def test_the_progressive_embedding_of_a_rotated_copy_is_the_same_map():
     """The embedding depends on the mesh alone: a rotated, scaled copy of a capsule (whose many equal
     edges differ in their last bits once rotated) collapses the same edges in the same order and gets
