@@ -25,6 +25,7 @@ class CreaseArcs:
     def __init__(self, s: np.ndarray, sm, source_faces: int, min_deg: float):
         f, source_face = sm.faces, sm.source_face
         self.s, self.f = s, f
+        self.vertices, self.source_face = sm.vertices, source_face
         t = sm.vertices[f]
         n = normalise(cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
         self.across = face_across(f)
@@ -40,10 +41,14 @@ class CreaseArcs:
         near = near | (near[np.maximum(self.across, 0)] & (self.across >= 0)).any(axis=1)
         self.near_face = (self.own >= 0) & near[np.maximum(self.own, 0)]
 
-    def project(self, q: np.ndarray, source_face: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    def project(self, q: np.ndarray, source_face: np.ndarray, count: int) -> tuple:
         """For directions ``q (v, 3)`` placed on ``source_face (v,)``: the ``count`` nearest points
         ``(v, count, 3)`` of the crease arcs of that face and the three across its edges, and their
-        angles from ``q`` ``(v, count)`` (``inf`` where there are fewer; the point is then ``q``)."""
+        angles from ``q`` ``(v, count)`` (``inf`` where there are fewer; the point is then ``q``); and
+        where each lies on the source, as the map puts it: ``(positions (v, count, 3), source faces (v,
+        count), barycentrics (v, count, 3))``, on the arc's edge (the map is linear along it, seen from
+        the centre: a point at angles ``a`` and ``b`` from its ends divides the edge as ``sin a : sin b``),
+        in one of its two faces (the other would name the same point), or at its corner."""
         k = self.own[np.maximum(source_face, 0)]
         k = np.where(source_face >= 0, k, -1)
         near = np.concatenate([k[:, None], np.where(k[:, None] >= 0, self.across[np.maximum(k, 0)], -1)], axis=1)
@@ -67,9 +72,15 @@ class CreaseArcs:
         p = np.where(inside[..., None], p, end)
         ang = np.arccos(np.clip(np.einsum("ved,ved->ve", qq, p), -1, 1))
         ang = np.where(ok, ang, np.inf)
+        # the edge's split (0 at the ``lo`` end) and the face it is an edge of
+        sin_a, sin_b = row_norm(cross(pa, p)), row_norm(cross(p, pb))
+        t = np.where(inside, sin_a / np.maximum(sin_a + sin_b, 1e-300), (p == pb).all(axis=2).astype(np.float64))
+        edge_face = np.repeat(fk, 3, axis=1)                                # (v, 12)
         order = np.argsort(ang, axis=1, kind="stable")
         p = np.take_along_axis(p, order[..., None], axis=1)
         ang = np.take_along_axis(ang, order, axis=1)
+        lo, hi = np.take_along_axis(lo, order, axis=1), np.take_along_axis(hi, order, axis=1)
+        t, edge_face = np.take_along_axis(t, order, axis=1), np.take_along_axis(edge_face, order, axis=1)
         # the same point twice (an edge of two of the faces, or two arcs clamped to one corner): once
         dup = np.zeros(ang.shape, dtype=bool)
         dup[:, 1:] = (p[:, 1:] == p[:, :-1]).all(axis=2)
@@ -77,9 +88,18 @@ class CreaseArcs:
         order = np.argsort(ang, axis=1, kind="stable")[:, :count]
         p = np.take_along_axis(p, order[..., None], axis=1)
         ang = np.take_along_axis(ang, order, axis=1)
+        lo, hi = np.take_along_axis(lo, order, axis=1), np.take_along_axis(hi, order, axis=1)
+        t, edge_face = np.take_along_axis(t, order, axis=1), np.take_along_axis(edge_face, order, axis=1)
         p = np.where(np.isfinite(ang)[..., None], p, q[:, None, :])
+        corners = gather(self.f, edge_face)                                 # (v, count, 3)
+        bary = np.where(corners == lo[..., None], (1.0 - t)[..., None], 0.0) + np.where(corners == hi[..., None], t[..., None], 0.0)
+        pos = np.einsum("vcj,vcjd->vcd", bary, gather(self.vertices, corners))
+        face = self.source_face[edge_face]
         if p.shape[1] < count:
             pad = count - p.shape[1]
             p = np.concatenate([p, np.repeat(q[:, None, :], pad, axis=1)], axis=1)
             ang = np.concatenate([ang, np.full((len(q), pad), np.inf)], axis=1)
-        return p, ang
+            pos = np.concatenate([pos, np.zeros((len(q), pad, 3))], axis=1)
+            face = np.concatenate([face, np.full((len(q), pad), -1)], axis=1)
+            bary = np.concatenate([bary, np.zeros((len(q), pad, 3))], axis=1)
+        return p, ang, (pos, face, bary)

@@ -243,6 +243,36 @@ def test_the_repair_after_a_local_relaxation_gives_up_only_where_it_would_not_be
     assert res.stats.refine["flip_repair"]["flipped_after"] == limit
 
 
+def test_crease_points_are_placed_where_the_map_puts_them():
+    """The crease round's candidates come placed from their arcs (the edge's split by the sines of the
+    angles to its ends, or its corner): the point the map gives for the same direction, on a faceted
+    gem whose map is the central projection of its (convex) vertices."""
+    import trimesh
+
+    from morph.creases import CreaseArcs
+    from morph.spherical import normalise
+
+    tm = trimesh.creation.icosphere(subdivisions=1).apply_scale((1.0, 0.75, 0.55))
+    tm.merge_vertices()
+    v, f = np.asarray(tm.vertices, dtype=np.float64), np.asarray(tm.faces)
+    sm, _ = sphere_mesh(v, f)
+    s = normalise(sm.vertices - sm.vertices.mean(axis=0))
+    arcs = CreaseArcs(s, sm, len(f), 10.0)
+    assert arcs.count > 50
+    rng = np.random.default_rng(4)
+    q = normalise(rng.normal(size=(3000, 3)))
+    face, _ = locate(s, sm.faces, q)
+    p, ang, (pos, src_face, bary) = arcs.project(q, sm.source_face[face], 2)
+    ok = np.isfinite(ang)
+    assert ok[:, 0].all() and ok.mean() > 0.9
+    at = np.einsum("kj,kjd->kd", bary[ok], v[f[src_face[ok]]])      # (the source face's own corners)
+    np.testing.assert_allclose(at, pos[ok], atol=1e-12)
+    assert (bary[ok].min(axis=1) == 0).all()      # on an edge of its face
+    lf, lb = locate(s, sm.faces, normalise(p[ok]))
+    there = np.einsum("kj,kjd->kd", lb, sm.vertices[sm.faces[lf]])
+    np.testing.assert_allclose(pos[ok], there, atol=1e-9)
+
+
 @pytest.mark.parametrize("shape", ["gem", "box"])
 def test_lattice_points_go_onto_the_creases_of_a_faceted_model(shape, monkeypatch):
     """A faceted model (an icosahedron split once and squashed, 80 flat faces 20 degrees apart; a
