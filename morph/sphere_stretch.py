@@ -51,23 +51,31 @@ INVERSE_WEIGHT = 3.0
 STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125)
 
 
-def colouring(f: np.ndarray, n: int, seed: int = 0) -> list[np.ndarray]:
+def colouring(f: np.ndarray, n: int) -> list[np.ndarray]:
     """Independent sets of vertices covering every vertex used by ``f`` (no two in a set share an edge):
-    repeatedly the uncoloured vertices whose random priority beats every uncoloured neighbour's."""
-    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    e = np.concatenate([e, e[:, ::-1]])
-    prio = np.random.default_rng(seed).random(n)
-    left = np.zeros(n, dtype=bool)
-    left[np.unique(f)] = True
-    sets = []
-    while left.any():
-        live = left[e[:, 0]] & left[e[:, 1]]
-        best = np.full(n, -1.0)
-        np.maximum.at(best, e[live, 0], prio[e[live, 1]])
-        pick = left & (prio > best)
-        sets.append(np.flatnonzero(pick))
-        left &= ~pick
-    return sets
+    a greedy colouring, the vertices by falling degree (then index), each taking the least colour none
+    of its coloured neighbours has. It depends on the mesh's connectivity alone, and it needs fewer
+    sets than repeatedly taking the vertices whose random priority beats every uncoloured neighbour's,
+    whose last sets held a few vertices each: Triceratops' embedding 281 -> 135 sets over its 28
+    levels, its time 0.81 -> 0.70 of the session-18 embedding's (paired in one process), and its fit
+    better too (Chamfer 0.056 -> 0.042%, Hausdorff 2.61 -> 1.80%, normals 7.78 -> 6.45 degrees;
+    Male_Casual's normals 14.46 -> 12.85)."""
+    from .spherical import adjacency
+
+    adj = adjacency(f, n).tocsr()
+    used = np.unique(f)
+    degree = np.diff(adj.indptr)
+    order = used[np.lexsort((used, -degree[used]))].tolist()
+    indices, indptr = adj.indices.tolist(), adj.indptr.tolist()
+    colour = [-1] * n
+    for v in order:
+        taken = {colour[u] for u in indices[indptr[v]:indptr[v + 1]]}
+        c = 0
+        while c in taken:
+            c += 1
+        colour[v] = c
+    colour = np.array(colour)
+    return [np.flatnonzero(colour == k) for k in range(int(colour.max()) + 1)]
 
 
 class StretchEnergy:

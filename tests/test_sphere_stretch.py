@@ -51,6 +51,10 @@ def test_the_colouring_moves_no_two_corners_of_a_face_at_once():
     assert (colour >= 0).all()
     edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     assert (colour[edges[:, 0]] != colour[edges[:, 1]]).all()
+    # greedy: no more sets than the largest degree plus one (the random-priority sets it replaced were
+    # not bounded so: their last ones held a vertex or two each)
+    degree = np.bincount(np.unique(np.sort(edges, axis=1), axis=0).ravel(), minlength=len(s))
+    assert len(sets) <= degree.max() + 1
 
 
 def test_stretch_relaxation_gives_a_squeezed_region_back_its_share_of_the_sphere():
