@@ -63,7 +63,7 @@ from .lattice_relax import relax_density
 from .refine_envelope import refine_envelope
 from .raycast import MitsubaRayCaster
 from .source_split import split_levels, split_source, to_child, to_parent
-from .sphere_embed import progressive_embedding
+from .sphere_embed import FINE_LEVEL, progressive_embedding
 from .sphere_stretch import relax_stretch
 from .report import min_angles, triangle_angles
 from . import spherical
@@ -82,8 +82,15 @@ MAX_DENSITY_GAIN = 16.0
 #: equalised (tiny triangles of squeezed limbs); the progressive embedding is used instead
 MAX_CONFORMAL_SPREAD = 18.0
 
-#: sweeps of the stretch relaxation of the progressive embedding's map toward the curvature weight
-STRETCH_SWEEPS = 3
+#: sweeps of the stretch relaxation of the progressive embedding's map toward the curvature weight:
+#: ``(on a mesh of at most morph.sphere_embed.FINE_LEVEL vertices, on a finer one)``; the coarse one is
+#: the embedding's last coarse level (Triceratops, Male_Casual), a finer one's map was balanced on those
+#: levels (the synthetic dumbbell's 9218 vertices, about 60 ms a sweep). 8 against 3 on a coarse one,
+#: over 5 turns of the lattice frame (median):
+#: Triceratops' Hausdorff 1.80 -> 1.69%, normals 6.66 -> 6.54 degrees, 0 flipped in all; Male_Casual's
+#: flipped 34 -> 24, normals 12.6 -> 12.1 degrees, Hausdorff 2.00 -> 1.73%, angles >= 2 degrees 0.974 ->
+#: 0.977; with 12, a turn of Triceratops' frame left 2 flipped
+STRETCH_SWEEPS = (8, 3)
 
 #: a conformal map whose flat triangles cover less than this share of the sphere's area has collapsed
 #: (an inscribed cube still covers 64%); the progressive embedding is used instead
@@ -263,8 +270,9 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         if s is None:
             return None, f"{why}, and the progressive embedding failed"
         start = f"progressive embedding, as {why}, stretch relaxation"
-        s = relax_stretch(s, f, v, sweeps=STRETCH_SWEEPS, weight=weight)
-        eq = {"iterations": STRETCH_SWEEPS, "density_spread": spherical.density_spread(s, f, weight)}
+        sweeps = STRETCH_SWEEPS[0] if len(v) <= FINE_LEVEL else STRETCH_SWEEPS[1]
+        s = relax_stretch(s, f, v, sweeps=sweeps, weight=weight)
+        eq = {"iterations": sweeps, "density_spread": spherical.density_spread(s, f, weight)}
     t_map = time.perf_counter()
     # the stage-1 hits on faces the map keeps fix its rotation
     own = sm.map_faces(len(mesh.faces))
