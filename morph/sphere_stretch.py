@@ -60,13 +60,17 @@ def colouring(f: np.ndarray, n: int) -> list[np.ndarray]:
     levels, its time 0.81 -> 0.70 of the session-18 embedding's (paired in one process), and its fit
     better too (Chamfer 0.056 -> 0.042%, Hausdorff 2.61 -> 1.80%, normals 7.78 -> 6.45 degrees;
     Male_Casual's normals 14.46 -> 12.85)."""
-    from .spherical import adjacency
+    from .spherical import sorted_unique
 
-    adj = adjacency(f, n).tocsr()
-    used = np.unique(f)
-    degree = np.diff(adj.indptr)
+    # each vertex's neighbours, from the faces' edges both ways (one key per edge: faster than SciPy's
+    # sparse sum, 9 ms a level on the synthetic dumbbell)
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).astype(np.int64)
+    key = sorted_unique(np.concatenate([e[:, 0] * n + e[:, 1], e[:, 1] * n + e[:, 0]]))
+    indptr = np.searchsorted(key // n, np.arange(n + 1))
+    used = sorted_unique(f.ravel())
+    degree = np.diff(indptr)
     order = used[np.lexsort((used, -degree[used]))].tolist()
-    indices, indptr = adj.indices.tolist(), adj.indptr.tolist()
+    indices, indptr = (key % n).tolist(), indptr.tolist()
     colour = [-1] * n
     for v in order:
         taken = {colour[u] for u in indices[indptr[v]:indptr[v + 1]]}
