@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .spherical import cross, dot3, gather, normalise, row_norm
+from .spherical import cross, dot3, gather, normalise, row_norm, sorted_unique
 
 #: the weight of the inverse map's stretch in the energy (module doc; with 1, 2, 3 and 4 Male_Casual's
 #: flipped triangles are 88, 57, 41 and 36, its normals 16-16.5 degrees; with 5 Triceratops' Hausdorff
@@ -60,8 +60,6 @@ def colouring(f: np.ndarray, n: int) -> list[np.ndarray]:
     levels, its time 0.81 -> 0.70 of the session-18 embedding's (paired in one process), and its fit
     better too (Chamfer 0.056 -> 0.042%, Hausdorff 2.61 -> 1.80%, normals 7.78 -> 6.45 degrees;
     Male_Casual's normals 14.46 -> 12.85)."""
-    from .spherical import sorted_unique
-
     # each vertex's neighbours, from the faces' edges both ways (one key per edge: faster than SciPy's
     # sparse sum, 9 ms a level on the synthetic dumbbell)
     e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).astype(np.int64)
