@@ -531,15 +531,14 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     thin_before = int(thin.sum())
     if not align:
         p = run(lambda: flipped, lambda: int(flipped.sum()), passes) if flipped.any() else 0
-        if give_up_at is not None and flipped.sum() >= give_up_at:
-            return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
-                                         "thin_before": thin_before, "thin_after": int(thin.sum()),
-                                         "moved": int(moved.sum()), "passes": p, "thin_passes": 0, "gave_up": True}
+        gave_up = give_up_at is not None and flipped.sum() >= give_up_at
         # then the thin triangles (and any flipped one a move leaves): a flip weighs more than any thin one
-        p2 = run(lambda: flipped | thin, lambda: len(faces) * int(flipped.sum()) + int(thin.sum()), passes)
-        return (pos, sface, sbary), {"flipped_before": before, "flipped_after": int(flipped.sum()),
-                                     "thin_before": thin_before, "thin_after": int(thin.sum()),
-                                     "moved": int(moved.sum()), "passes": p, "thin_passes": p2}
+        p2 = 0 if gave_up else run(lambda: flipped | thin, lambda: len(faces) * int(flipped.sum()) + int(thin.sum()), passes)
+        stats = {"flipped_before": before, "flipped_after": int(flipped.sum()), "thin_before": thin_before,
+                 "thin_after": int(thin.sum()), "moved": int(moved.sum()), "passes": p, "thin_passes": p2}
+        if gave_up:
+            stats["gave_up"] = True
+        return (pos, sface, sbary), stats
     # the alignment round: triangles turned away from their corners' faces by more than ALIGN_COS
     aligned = alignment(np.arange(len(faces)))
     if crease:

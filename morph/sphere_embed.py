@@ -19,10 +19,11 @@ their stretch optimisation after each level (:mod:`morph.sphere_stretch`):
    the mean of its neighbours as every face around the two stays counter-clockwise: the map is
    one-to-one at every step. A round's collapses touch no vertex twice, so its splits are independent
    and are placed together (:func:`_split_positions`: each gets what it would one at a time; the
-   synthetic dumbbell's 9218 vertices, 44 levels: 3.6 -> 2.1 s with the simplification's edges keyed). After each level the map of that level is relaxed toward a low stretch
-   (both ways) of its faces on the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS``
-   sweeps): a level's faces are never tiny, so the relaxation is well resolved, and the next level
-   starts from a balanced map.
+   synthetic dumbbell's 9218 vertices, 44 levels: 3.6 -> 2.1 s with the simplification's edges keyed).
+   After each level the map of that level is relaxed toward a low stretch (both ways) of its faces on
+   the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS`` sweeps): a level's
+   faces are never tiny, so the relaxation is well resolved, and the next level starts from a balanced
+   map.
 
 On the quaternius Male_Casual (767 vertices after welding), the 1% of the surface area worst served by
 the map has ``e^-3.7`` of its share of the sphere with the stretch relaxation, against ``e^-14`` with
@@ -35,7 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from .sphere_stretch import relax_stretch
-from .spherical import cross, gather, normalise, sorted_unique, sphere_flips
+from .spherical import cross, dot3, gather, normalise, row_norm, sorted_unique, sphere_flips
 
 #: stretch relaxation sweeps after each level (1 or 6 fitted Male_Casual and Triceratops no better than 3,
 #: measured with the map's stretch alone in the energy)
@@ -129,14 +130,8 @@ def _simplify(f: np.ndarray, v: np.ndarray):
     return rounds, cur, alive_face, vfaces
 
 
-def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Row-wise dot products of ``(k, 3)`` arrays, summed in the order of the corners (as Python floats
-    would be; not BLAS's fused products, which differ in the last bit and not alike on every machine)."""
-    return (x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1]) + x[:, 2] * y[:, 2]
-
-
-def _ring_sums(s: np.ndarray, rings: list) -> np.ndarray:
-    """Per ring of vertex ids, the sum of their rows of ``s``, added one after the other (as
+def _ring_means(s: np.ndarray, rings: list) -> np.ndarray:
+    """Per ring of vertex ids, the mean of their rows of ``s``, added one after the other (as
     ``s[ring].mean(0)`` adds them, bit for bit; ``np.add.reduceat`` does not)."""
     size = np.array([len(r) for r in rings])
     ids = np.zeros((len(rings), size.max()), dtype=np.int64)
@@ -147,26 +142,26 @@ def _ring_sums(s: np.ndarray, rings: list) -> np.ndarray:
     for j in range(1, ids.shape[1]):
         more = size > j
         total[more] += x[more, j]
-    return total
+    return total / size[:, None]
 
 
 def _angle(x, e1, e2) -> np.ndarray:
     """Angles in ``[0, 2 pi)`` of the rows ``x`` in the planes of the frames ``(e1, e2)``."""
-    return np.arctan2(_dot(x, e2), _dot(x, e1)) % (2 * np.pi)
+    return np.arctan2(dot3(x, e2), dot3(x, e1)) % (2 * np.pi)
 
 
-def _first_without_folds(s, rm, faces, owner, trial, tries: int, shrink):
+def _first_without_folds(s, rm, faces, owner, base, way, scale, tries: int):
     """For each split ``k`` (removed vertex ``rm[k]``, the faces ``faces[owner == k]`` around it), the
-    first of ``tries`` trial positions ``trial(k_active)`` that folds none of its faces, tried for all
-    splits at once; ``(found, positions)``. ``shrink(k_active)`` is told which splits go on to the next
-    try (and changes what ``trial`` gives them)."""
+    first of the positions ``normalise(base + scale * way)``, ``scale`` halved after each try, that folds
+    none of its faces, at most ``tries`` of them, tried for all splits at once: ``(found, positions)``."""
     found = np.zeros(len(rm), dtype=bool)
     pos = np.zeros((len(rm), 3))
+    scale = scale.copy()
     active = np.arange(len(rm))
     for _ in range(tries):
         if not len(active):
             break
-        x = trial(active)
+        x = normalise(base[active] + scale[active][:, None] * way[active])
         s[rm[active]] = x
         keep_faces = np.isin(owner, active)
         bad = np.zeros(len(rm), dtype=bool)
@@ -174,7 +169,7 @@ def _first_without_folds(s, rm, faces, owner, trial, tries: int, shrink):
         ok = ~bad[active]
         found[active[ok]], pos[active[ok]] = True, x[ok]
         active = active[~ok]
-        shrink(active)
+        scale[active] *= 0.5
     return found, pos
 
 
@@ -189,8 +184,8 @@ def _split_positions(s, keep, rm, shared, renamed, goal, tri, owner):
     p = gather(s, keep)
     third = shared[(shared != keep[:, None, None]) & (shared != rm[:, None, None])].reshape(len(rm), 2)
     a, b = gather(s, third[:, 0]), gather(s, third[:, 1])
-    e1 = a - _dot(a, p)[:, None] * p
-    e1 /= np.maximum(np.sqrt(_dot(e1, e1)), 1e-300)[:, None]
+    e1 = a - dot3(a, p)[:, None] * p
+    e1 /= np.maximum(row_norm(e1), 1e-300)[:, None]
     e2 = cross(p, e1)
     # only the faces around ``rm`` change with it: the others are tested once
     moving = (tri == rm[owner][:, None]).any(axis=1)
@@ -206,20 +201,11 @@ def _split_positions(s, keep, rm, shared, renamed, goal, tri, owner):
         ref[has] = _angle(0.5 * (gather(s, others[:, 0]) + gather(s, others[:, 1])) - p[has], e1[has], e2[has])
     mid = np.where((0 < ref) & (ref < tb), 0.5 * tb, 0.5 * (tb + 2 * np.pi))
     direction = np.cos(mid)[:, None] * e1 + np.sin(mid)[:, None] * e2
-    reach = 0.5 * np.minimum(np.sqrt(_dot(a - p, a - p)), np.sqrt(_dot(b - p, b - p)))
-
-    def halve_reach(active):
-        reach[active] *= 0.5
-    found, start = _first_without_folds(s, rm, tri, owner, lambda k: normalise(p[k] + reach[k][:, None] * direction[k]),
-                                        60, halve_reach)
+    reach = 0.5 * np.minimum(row_norm(a - p), row_norm(b - p))
+    found, start = _first_without_folds(s, rm, tri, owner, p, direction, reach, 60)
     if not found.all():
         return None
-    step = np.ones(len(rm))
-
-    def halve_step(active):
-        step[active] *= 0.5
-    found, pos = _first_without_folds(s, rm, tri, owner, lambda k: normalise(start[k] + step[k][:, None] * (goal[k] - start[k])),
-                                      20, halve_step)
+    found, pos = _first_without_folds(s, rm, tri, owner, start, goal - start, np.ones(len(rm)), 20)
     return np.where(found[:, None], pos, start)
 
 
@@ -255,7 +241,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
         # (all the level's splits at once: they are independent)
         rm, keep = np.array([x[0] for x in splits]), np.array([x[1] for x in splits])
         rings = [x[4] for x in splits]
-        goal = normalise(_ring_sums(s, rings) / np.array([len(r) for r in rings])[:, None])
+        goal = normalise(_ring_means(s, rings))
         owner = np.repeat(np.arange(len(splits)), [len(t) for t in faces_around])
         pos = _split_positions(s, keep, rm, np.stack([x[2] for x in splits]), np.stack([x[3] for x in splits]), goal,
                                np.concatenate(faces_around), owner)
