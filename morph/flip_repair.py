@@ -108,7 +108,10 @@ CREASE_REACH = 0.75
 CREASE_WEIGHT = 30.0
 #: a corner whose barycentric is at most this lies on the edge opposite it
 EDGE_BARY = 1e-9
-#: corners scored at once (bounds the memory of the closest-point queries)
+#: corners scored at once (bounds the memory of the closest-point queries). The chunks of a pass are
+#: scored against the same lattice, but scoring them on two threads gained nothing (paired per-fit time
+#: 1.00-1.06 of one thread on five meshes, the same moves): the scoring is many small NumPy calls, held
+#: by the GIL
 CHUNK = 256
 #: the candidates of the lowest bounds the flip test is made for first (:func:`_score`)
 TESTED_FIRST = 4

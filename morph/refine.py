@@ -74,7 +74,10 @@ from .sphere_mesh import SphereMesh, sphere_mesh
 CURVATURE_TURN = 0.5
 
 
-#: at most this many times the even share of lattice points per area (noisy curvature of slivers)
+#: at most this many times the even share of lattice points per area (noisy curvature of slivers).
+#: A lower cap for the density equalisation alone, over 5 turns of the lattice frame, is better on some
+#: meshes and worse on others (4: penguin 8-16 -> 3-7 flipped, blub 3-5 -> 3-7; 6: LeePerrySmith 0-1 ->
+#: 0-3; 8: penguin 4-10, Hausdorff up to 3.6%): the residual flips move with it, no value removes them
 MAX_DENSITY_GAIN = 16.0
 
 
@@ -455,7 +458,11 @@ LOCAL_RELAX_ITERATIONS = 10
 #: passes of the flip repair's alignment round (:func:`morph.flip_repair.repair_flips`, ``align=True``)
 ALIGN_PASSES = 4
 #: creases sharper than this (degrees between the faces' normals) take lattice points onto them, in this
-#: many passes of the flip repair's crease round (:mod:`morph.creases`)
+#: many passes of the flip repair's crease round (:mod:`morph.creases`). Each pass mends about as much as
+#: the one before (triangles off their facets by more than 5 degrees after 1, 2, 3, 4 passes: Triceratops
+#: 6726 -> 5875, 4818, 4172, 3846; LeePerrySmith 12009 -> 11756, 11279, 11055, 10942), so no stall rule
+#: shortens it; without the round, normals LeePerrySmith 6.08 -> 7.00 degrees, spot 5.67 -> 7.27,
+#: Suzanne 6.50 -> 8.23 (over the star tier's 8), Triceratops 6.76 -> 10.27, for 190-440 ms a fit
 CREASE_DEG = 10.0
 CREASE_PASSES = 4
 

@@ -485,7 +485,13 @@ def density_spread(s: np.ndarray, f: np.ndarray, weight: np.ndarray) -> float:
     return float(hi - lo)
 
 
-#: the equalisation stops once four iterations improved the density spread by less than this share
+#: the equalisation stops once four iterations improved the density spread by less than this share.
+#: (Its step is held back by the worst 0.5% of vertices: 0.01-0.02 in LeePerrySmith's later iterations,
+#: where 95% of them allowed 0.3. Letting the worst 1-4% fold and untangling them equalised further in
+#: as many or fewer iterations, LeePerrySmith's spread 2.6 -> 1.6-2.0 in 18-30, but each took longer,
+#: the map 508 -> 857-956 ms, and the fits were worse, blub 3 -> 13-19 flipped at 2-4%. A step per vertex,
+#: from its own faces' limit, breaks the flow's balance of area: LeePerrySmith's spread 2.0 -> 6.0 in 10
+#: iterations.)
 STALL = 0.03
 
 
