@@ -2,8 +2,9 @@
 tiers of meshes, star-like ones of the same kind outside the issue's list, and the shapes a genus-0
 lattice cannot cover: Chamfer, Hausdorff, F-score at 0.5%, mean normal deviation, uncovered area,
 flipped and degenerate faces, share of triangles with a minimum angle >= 2 degrees, the refinement's
-time and method (``sph``: spherical map, ``env``: envelope, with the reason); the paper's stage alone
-and refined, and whether each tier's thresholds hold (time: at most 1 s for meshes up to 20k triangles).
+time and method (``sph``: spherical map, ``emb``: from the progressive embedding, ``env``: envelope,
+with the reason; :func:`method_label`); the paper's stage alone and refined, and whether each tier's
+thresholds hold (time: at most 1 s for meshes up to 20k triangles).
 
     MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py [--repeat N]
 
@@ -43,10 +44,16 @@ def passes(d: dict, q: dict, limits: dict) -> dict:
 
 
 def method_label(r: dict) -> str:
-    """``sph`` (spherical map, ``+relax`` where the lattice relaxation was kept) or ``env (why)``."""
+    """``sph`` (spherical map from the conformal map), ``emb`` (from the progressive embedding), ``+relax``
+    where the lattice relaxation was kept, ``(conformal: N flipped)`` where the embedding was run because
+    the conformal map's lattice kept N flipped triangles; or ``env (why)``."""
     if "why_not_spherical" in r:
         return f"env ({r['why_not_spherical']})"
-    return "sph+relax" if (r.get("relax") or {}).get("kept") else "sph"
+    label = "emb" if "progressive embedding" in r.get("method", "") else "sph"
+    label += "+relax" if (r.get("relax") or {}).get("kept") else ""
+    if "conformal_tried" in r:
+        label += f" (conformal: {r['conformal_tried']['flipped']} flipped)"
+    return label
 
 
 #: the issue's time limit: refinement at 64x128 in at most this many ms for meshes up to MAX_TRIANGLES

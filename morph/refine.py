@@ -33,6 +33,9 @@ lattice through a **map from the sphere onto the source** whenever the source al
   are moved where that lines them up (the repair's alignment round: spot's normals 8.3 -> 7.1 degrees),
   and the corners of triangles that stand across a crease of the source go onto it (the crease round,
   :mod:`morph.creases`: Suzanne's normals 8.2 -> 6.4 degrees, the Vase's 4.8 -> 2.9).
+  Where the conformal map's lattice is still left with flipped triangles after all that, the whole
+  refinement runs again from the progressive embedding, whose lattice is kept where it leaves fewer
+  (:func:`_embedding_if_flipped`: blub's fins and tail).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
   Where another body plugs a hole of the kept one (eyes in their sockets), the lattice points on the
@@ -231,22 +234,10 @@ def density_weight(v: np.ndarray, f: np.ndarray, n_points: int, normal_turn: flo
     return area * np.clip((kappa * h / normal_turn) ** 2, 1.0, MAX_DENSITY_GAIN)
 
 
-def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
-                     closest: ClosestPointIndex | None = None, envelope_share=None,
-                     caster=None) -> tuple[Lattice, dict]:
-    """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
-    or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
-    the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
-    than ``MAX_CONFORMAL_SPREAD``. A map that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed
-    (:mod:`morph.lattice_relax`), kept where that leaves at most ``RELAX_KEEP`` of the share; where
-    ``envelope_share()`` (the envelope refinement's uncovered share, a :class:`_Envelope`, auto only;
-    None: never) is still smaller, the caller keeps the envelope's lattice, so the flip repair's result
-    is not used (``"flip_repair": None``; the envelope runs on a second thread while the repair runs).
-    Lattice points on the fan of a hole that a left-out body plugs are moved onto it
-    (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None and needed)."""
-    t0 = time.perf_counter()
-    v, f, source_face = sm.vertices, sm.faces, sm.source_face
-    weight = density_weight(v, f, lattice.n_points)
+def _conformal_map(v: np.ndarray, f: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, str | None]:
+    """The conformal map of the mesh ``(v, f)`` on the unit sphere, Mobius-centred (a few folded slivers
+    unfolded), and why it is not usable (None where it is): collapsed, folded, or squeezing limbs by
+    more than ``MAX_CONFORMAL_SPREAD`` against the curvature ``weight``."""
     s = spherical.conformal_flow(v, f)
     s = spherical.mobius_centre(s, f, spherical.face_areas(v, f))
     folds = int(spherical.sphere_flips(s, f).sum())
@@ -255,13 +246,34 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
         if fixed is not None:
             s, folds = fixed, 0
     spread = spherical.density_spread(s, f, weight)
-    why = None
     cover = float(spherical.face_areas(s, f).sum() / (4 * np.pi)) if np.isfinite(s).all() else 0.0
     if cover < MIN_SPHERE_COVER:   # the flow pinched (a thin bar between two balls): the map collapsed
-        why = f"the conformal map collapses (its triangles cover {100 * cover:.2g}% of the sphere)"
-    elif folds or spread > MAX_CONFORMAL_SPREAD:
-        why = (f"the conformal map folds {folds} faces" if folds else
-               f"the conformal map squeezes limbs by e^{spread:.0f}")
+        return s, f"the conformal map collapses (its triangles cover {100 * cover:.2g}% of the sphere)"
+    if folds or spread > MAX_CONFORMAL_SPREAD:
+        return s, (f"the conformal map folds {folds} faces" if folds else
+                   f"the conformal map squeezes limbs by e^{spread:.0f}")
+    return s, None
+
+
+def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
+                     closest: ClosestPointIndex | None = None, envelope_share=None,
+                     caster=None, embedding: str | None = None) -> tuple[Lattice, dict]:
+    """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
+    or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
+    the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
+    than ``MAX_CONFORMAL_SPREAD``, or where ``embedding`` (the reason, for the stats) is given. A map
+    that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed (:mod:`morph.lattice_relax`), kept where that leaves at most ``RELAX_KEEP`` of the share; where
+    ``envelope_share()`` (the envelope refinement's uncovered share, a :class:`_Envelope`, auto only;
+    None: never) is still smaller, the caller keeps the envelope's lattice, so the flip repair's result
+    is not used (``"flip_repair": None``; the envelope runs on a second thread while the repair runs).
+    Lattice points on the fan of a hole that a left-out body plugs are moved onto it
+    (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None and needed)."""
+    t0 = time.perf_counter()
+    v, f, source_face = sm.vertices, sm.faces, sm.source_face
+    weight = density_weight(v, f, lattice.n_points)
+    why = embedding
+    if why is None:
+        s, why = _conformal_map(v, f, weight)
     if why is None:
         start = "conformalized mean-curvature flow, Mobius centring, density equalisation"
         s, eq = spherical.equalise_density(s, f, weight)
@@ -582,6 +594,43 @@ def _refine_split(mesh, lattice: Lattice, settings, out: Lattice, stats: dict, e
     return fine, fine_stats
 
 
+def _flipped_left(stats: dict) -> int | None:
+    """The flipped triangles a spherical refinement's repair left (None where its lattice is not used)."""
+    mend = stats.get("flip_repair")
+    return None if mend is None else int(mend["flipped_after"])
+
+
+def _embedding_if_flipped(mesh, lattice: Lattice, settings, sm: SphereMesh, closest, envelope_share, caster,
+                          out: Lattice, stats: dict) -> tuple[Lattice, dict]:
+    """Where the conformal map's lattice ``out`` (``stats``) is left with flipped triangles, the
+    refinement again from the progressive embedding (:mod:`morph.sphere_embed`), kept where it leaves
+    fewer and at most ``MAX_UNCOVERED`` uncovered (or no more than the conformal one, where that left
+    more): a flipped triangle shows in a render, a lattice a little farther off than 0.5% of the
+    diagonal over 1% more of the area does not (blub: 0.2 -> 1.4% uncovered, F-score 0.993 -> 0.988).
+
+    The embedding spreads the map over thin parts by their stretch, where the density flow stalls on
+    their tiny triangles. Over 5 turns of the lattice frame: blub (fins and tail) 3-5 flipped -> 0 in
+    every turn, its normals 6.1 -> 4.6 degrees; the Vase and fuze 0 in every turn (1 in one and in two
+    turns before); LeePerrySmith 0 in 4 of 5 (3 before); the penguin 8-16 -> 8-11. It takes 1.2-2.4
+    times as long as the conformal map (blub, Duck, spot, LeePerrySmith), so it is the second choice,
+    not the first. ``"embedding_tried"`` in the stats says what it left where it was not kept,
+    ``"conformal_tried"`` what the conformal map's lattice left where it was. Not where the map was made
+    on the split source (:func:`_refine_split`: a coarse source, whose repair counted on the split one)."""
+    left = _flipped_left(stats)
+    if not left or "progressive embedding" in stats["method"] or "split" in stats:
+        return out, stats
+    why = f"the conformal map's lattice kept {left} flipped triangle{'s' if left > 1 else ''}"
+    other, other_stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why)
+    tried = None if other is None else {"flipped": _flipped_left(other_stats),
+                                         "uncovered_check": other_stats["uncovered_check"]}
+    if (other is not None and tried["flipped"] is not None and tried["flipped"] < left
+            and tried["uncovered_check"] <= max(stats["uncovered_check"], MAX_UNCOVERED)):
+        other_stats["conformal_tried"] = {"flipped": left, "uncovered_check": stats["uncovered_check"]}
+        return other, other_stats
+    stats["embedding_tried"] = tried if other is not None else other_stats
+    return out, stats
+
+
 class _Envelope:
     """The envelope refinement of :func:`refine` and its uncovered share, run once where it is needed:
     ``result()`` waits for ``(lattice, stats)``; calling it gives the share; ``start()`` runs it on a
@@ -639,6 +688,9 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
             out, stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share, caster)
             if out is not None and stats["uncovered_check"] > MAX_UNCOVERED:
                 out, stats = _refine_split(mesh, lattice, settings, out, stats, envelope_share)
+            if out is not None:
+                out, stats = _embedding_if_flipped(mesh, lattice, settings, sm, closest, envelope_share, caster,
+                                                   out, stats)
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:

@@ -104,20 +104,29 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
             relax = report["refinement"]["relax"]
             assert relax["kept"] and relax["uncovered_check"][1] < 0.5 * relax["uncovered_check"][0], relax
             _assert_star_tier_distances(report["distance"])
+        refinement, flipped = report["refinement"], report["quality"]["flipped"]
+        mend = refinement.get("flip_repair")
+        if mend is not None and "split" not in refinement:
+            # the repair's count is the report's (both take the pseudo-normal where a closest point is on
+            # an edge; not where the map was made on a coarse source split 1-to-4) ...
+            assert flipped == mend["flipped_after"], (rel, mend)
+            # ... and where the conformal map's lattice keeps flipped triangles, the refinement from the
+            # progressive embedding is tried, and kept only where it leaves fewer
+            if "conformal_tried" in refinement:
+                assert "progressive embedding" in refinement["method"], refinement["method"]
+                assert flipped < refinement["conformal_tried"]["flipped"], refinement["conformal_tried"]
+            elif flipped and "progressive embedding" not in refinement["method"]:
+                assert "embedding_tried" in refinement, rel
         if stem in ("LeePerrySmith", "spot_triangulated", "blub_triangulated"):
             # every threshold of the refinement issue's star-like tier but time: no flipped lattice
             # triangle, 99% with a minimum angle of 2 degrees or more, and the distances and normals
-            # (spot's normals through the repair's alignment round); blub all but a few flipped
-            # triangles on its tail and fins, which the map leaves 6-9% of the diagonal long (3, or 2
-            # where the relaxation around them is kept: that depends on the last bits); the repair's
-            # count is the report's (both take the pseudo-normal where a closest point is on an edge)
-            flipped = report["quality"]["flipped"]
+            # (spot's normals through the repair's alignment round); blub through the progressive
+            # embedding, as its conformal map's lattice keeps 3 flipped triangles on its tail and fins,
+            # which that map leaves 6-9% of the diagonal long
             assert report["quality"]["share_min_angle_ge_2deg"] >= 0.99, rel
+            assert flipped == 0, rel
             if stem == "blub_triangulated":
-                mend = report["refinement"]["flip_repair"]
-                assert flipped <= 3 and flipped == mend["flipped_after"], mend
-            else:
-                assert flipped == 0, rel
+                assert refinement["conformal_tried"]["flipped"] > 0, refinement
             _assert_star_tier_distances(report["distance"])
 
 

@@ -204,6 +204,7 @@ def test_the_flip_mask_the_repair_keeps_is_the_full_flip_test(assets, monkeypatc
             seen.append(stats["flipped_after"])
         return out, stats
     monkeypatch.setattr(refine_module, "repair_flips", checked)
+    monkeypatch.setattr(refine_module, "_embedding_if_flipped", lambda *a: a[-2:])
     res = fit(mesh, FitSettings(refine=True))
     assert len(seen) == 2 and res.stats.refine["flip_repair"]["local_relax"]["kept"], seen
     # one face's answer is its own, whatever is asked with it
@@ -217,7 +218,9 @@ def test_the_flip_mask_the_repair_keeps_is_the_full_flip_test(assets, monkeypatc
 def test_the_repair_after_a_local_relaxation_gives_up_only_where_it_would_not_be_kept(assets, monkeypatch):
     """blub's repair leaves flips on its tail; the repair after the relaxation around them gives up
     before its thin round where its flipped-only round leaves no fewer (``give_up_at``), and the whole
-    repair, run on a copy, leaves no fewer either: the relaxation is rejected as it was."""
+    repair, run on a copy, leaves no fewer either: the relaxation is rejected as it was. (On the
+    conformal map's lattice: the refinement from the progressive embedding, which blub's flips then
+    start, is left out.)"""
     from morph import refine as refine_module
 
     mesh = load_mesh(assets / "keenan_crane/blub/blub_triangulated.obj")
@@ -234,6 +237,7 @@ def test_the_repair_after_a_local_relaxation_gives_up_only_where_it_would_not_be
             calls.append((limit, stats, full))
         return out, stats
     monkeypatch.setattr(refine_module, "repair_flips", checked)
+    monkeypatch.setattr(refine_module, "_embedding_if_flipped", lambda *a: a[-2:])
     res = fit(mesh, FitSettings(refine=True))
     assert len(calls) == 1, calls
     limit, stats, full = calls[0]
