@@ -45,14 +45,16 @@ def passes(d: dict, q: dict, limits: dict) -> dict:
 
 def method_label(r: dict) -> str:
     """``sph`` (spherical map from the conformal map), ``emb`` (from the progressive embedding), ``+relax``
-    where the lattice relaxation was kept, ``(conformal: N flipped)`` where the embedding was run because
-    the conformal map's lattice kept N flipped triangles; or ``env (why)``."""
+    where the lattice relaxation was kept, ``(conformal: N flipped, D% off)`` where the embedding's
+    lattice was kept over the conformal map's (N flipped triangles, its farthest sample D% of the
+    diagonal away: ``morph.refine.FAR_SAMPLE``); or ``env (why)``."""
     if "why_not_spherical" in r:
         return f"env ({r['why_not_spherical']})"
     label = "emb" if "progressive embedding" in r.get("method", "") else "sph"
     label += "+relax" if (r.get("relax") or {}).get("kept") else ""
     if "conformal_tried" in r:
-        label += f" (conformal: {r['conformal_tried']['flipped']} flipped)"
+        tried = r["conformal_tried"]
+        label += f" (conformal: {tried['flipped']} flipped, {100 * tried['farthest_sample']:.1f}% off)"
     return label
 
 

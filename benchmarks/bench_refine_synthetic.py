@@ -3,7 +3,9 @@
 (deterministic, no data) as one closed genus-0 triangle mesh of about 8-12k triangles, and fitted whole at
 64x128 like ``bench_refine.py``; the same table, against the tier of its kind:
 
-* star-like: a sphere with smooth bumps, a head-like egg with a nose and two ears;
+* star-like: a sphere with smooth bumps, a head-like egg with a nose and two ears, a fish with a tail
+  and a dorsal fin (thin across, and thinner still: the refinement's second try from the progressive
+  embedding, ``morph.refine.FAR_SAMPLE``);
 * concave, overhanging or with limbs: a thick-walled vessel (its inside too), a mushroom (a cap
   overhanging its stem), a dumbbell (two balls joined by a thin bar: a waist), a six-armed jack (limbs).
 
@@ -64,6 +66,12 @@ def shapes() -> list:
     head = lambda d: (np.sqrt(1 / ((d[:, 0] / 0.8) ** 2 + (d[:, 1] / 1.0) ** 2 + (d[:, 2] / 0.9) ** 2))  # noqa: E731
                       + 0.3 * np.exp(-30 * (1 - d @ np.array([0.0, 0.0, 1.0])))
                       + ear(d, np.array([1.0, 0.0, 0.0])) + ear(d, np.array([-1.0, 0.0, 0.0])))
+    def fish(k):     # fins of width about 1/sqrt(k) across (z)
+        def r(d):
+            thin = np.exp(-k * d[:, 2] ** 2)
+            return (1 / np.sqrt((d[:, 0] / 1.0) ** 2 + (d[:, 1] / 0.55) ** 2 + (d[:, 2] / 0.4) ** 2)
+                    + 0.9 * thin * np.clip(-d[:, 0], 0, 1) ** 12 + 0.35 * thin * np.clip(d[:, 1], 0, 1) ** 10)
+        return r
     turn, _ = np.linalg.qr(rng.normal(size=(3, 3)))      # the arms off the grid's poles
     six = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=np.float64) @ turn
     jack = lambda d: 0.6 + 1.4 * np.max(np.clip(d @ six.T, 0, 1) ** 40, axis=1)              # noqa: E731
@@ -75,6 +83,8 @@ def shapes() -> list:
                         + [(np.sin(a), -1.0 + np.cos(a)) for a in np.linspace(0.34, 3.04, 12)] + [(0.0, -2.0)])
     return [("star-like", "bumpy sphere", radial(bumps), STAR_LIMITS),
             ("star-like", "egg head, nose, ears", radial(head), STAR_LIMITS),
+            ("star-like", "fish, fins", radial(fish(120.0)), STAR_LIMITS),
+            ("star-like", "fish, thin fins", radial(fish(400.0)), STAR_LIMITS),
             ("concave/limbs", "thick vessel", revolved(vessel), HARD_LIMITS),
             ("concave/limbs", "mushroom", revolved(mushroom), HARD_LIMITS),
             ("concave/limbs", "dumbbell (waist)", revolved(dumbbell), HARD_LIMITS),

@@ -33,9 +33,10 @@ lattice through a **map from the sphere onto the source** whenever the source al
   are moved where that lines them up (the repair's alignment round: spot's normals 8.3 -> 7.1 degrees),
   and the corners of triangles that stand across a crease of the source go onto it (the crease round,
   :mod:`morph.creases`: Suzanne's normals 8.2 -> 6.4 degrees, the Vase's 4.8 -> 2.9).
-  Where the conformal map's lattice is still left with flipped triangles after all that, the whole
-  refinement runs again from the progressive embedding, whose lattice is kept where it leaves fewer
-  (:func:`_embedding_if_flipped`: blub's fins and tail).
+  Where the conformal map's lattice is still left with flipped triangles after all that, or stays more
+  than ``FAR_SAMPLE`` from a part of the source (a thin fin's tip), the whole refinement runs again from
+  the progressive embedding, whose lattice is kept where it leaves fewer flipped triangles, or as many
+  and nothing as far (:func:`_second_try_from_embedding`: blub's fins and tail, a fish's fin tips).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
   Where another body plugs a hole of the kept one (eyes in their sockets), the lattice points on the
@@ -138,6 +139,31 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarr
     if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the bound will do
         d[far] = index.query(pts[far], within=thr).distance     # (only whether within thr counts)
     return float((d > thr).mean())
+
+
+#: a source sample farther than this share of the diagonal from the conformal map's lattice (the star-like
+#: tier's Hausdorff limit) marks a thin part that map left short: the progressive embedding is tried too
+#: (:func:`_second_try_from_embedding`; a fish's fins about 0.09 of its length across: 3.1%, the
+#: embedding's 0.74%; the repository's meshes 0.4-1.1% on the bodies the map keeps)
+FAR_SAMPLE = 0.02
+
+
+def farthest_sample(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarray | None = None) -> float:
+    """The largest distance from :func:`uncovered_share`'s samples (``faces``: of those source faces) to
+    the lattice, as a share of the diagonal of the box in the lattice frame: exact where it is above
+    ``FAR_SAMPLE``, and at most ``FAR_SAMPLE`` otherwise (then an upper bound); where more than a tenth of
+    the samples are that far, the bound (which can only overstate)."""
+    from .closest import sample_surface
+
+    pts, _ = sample_surface(mesh.vertices, mesh.faces if faces is None else mesh.faces[faces], samples, seed=3)
+    diagonal = frame_diagonal(mesh, lattice)
+    thr = FAR_SAMPLE * diagonal
+    index = ClosestPointIndex(lattice.positions, lattice.faces, site_percentile=UNCOVERED_SITE_PERCENTILE)
+    d = index.query(pts, k=8, exact=False).distance
+    far = np.flatnonzero(d > thr)
+    if 0 < len(far) <= 0.1 * samples:
+        d[far] = index.query(pts[far]).distance
+    return float(d.max()) / diagonal
 
 
 #: the lattice relaxation (:mod:`morph.lattice_relax`) is kept where it leaves at most this share of
@@ -601,13 +627,16 @@ def _flipped_left(stats: dict) -> int | None:
     return None if mend is None else int(mend["flipped_after"])
 
 
-def _embedding_if_flipped(mesh, lattice: Lattice, settings, sm: SphereMesh, closest, envelope_share, caster,
-                          out: Lattice, stats: dict) -> tuple[Lattice, dict]:
-    """Where the conformal map's lattice ``out`` (``stats``) is left with flipped triangles, the
-    refinement again from the progressive embedding (:mod:`morph.sphere_embed`), kept where it leaves
-    fewer and at most ``MAX_UNCOVERED`` uncovered (or no more than the conformal one, where that left
-    more): a flipped triangle shows in a render, a lattice a little farther off than 0.5% of the
-    diagonal over 1% more of the area does not (blub: 0.2 -> 1.4% uncovered, F-score 0.993 -> 0.988).
+def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh, closest, envelope_share, caster,
+                               out: Lattice, stats: dict) -> tuple[Lattice, dict]:
+    """Where the conformal map's lattice ``out`` (``stats``) is left with flipped triangles, or leaves a
+    source sample farther than ``FAR_SAMPLE`` from it (:func:`farthest_sample`, on the bodies the map
+    keeps), the refinement again from the progressive embedding (:mod:`morph.sphere_embed`). Its lattice
+    is kept where it leaves fewer flipped triangles, or as many and its farthest sample nearer, and at
+    most ``MAX_UNCOVERED`` uncovered (or no more than the conformal one, where that left more), its
+    farthest sample no farther than the conformal one's or ``FAR_SAMPLE``: a flipped triangle shows in a
+    render, a lattice a little farther off than 0.5% of the diagonal over 1% more of the area does not
+    (blub: 0.2 -> 1.4% uncovered, F-score 0.993 -> 0.988).
 
     The embedding spreads the map over thin parts by their stretch, where the density flow stalls on
     their tiny triangles. Over 5 turns of the lattice frame: blub (fins and tail) 3-5 flipped -> 0 in
@@ -618,17 +647,29 @@ def _embedding_if_flipped(mesh, lattice: Lattice, settings, sm: SphereMesh, clos
     ``"conformal_tried"`` what the conformal map's lattice left where it was. Not where the map was made
     on the split source (:func:`_refine_split`: a coarse source, whose repair counted on the split one)."""
     left = _flipped_left(stats)
-    if not left or "progressive embedding" in stats["method"] or "split" in stats:
+    if left is None or "progressive embedding" in stats["method"] or "split" in stats:
         return out, stats
-    why = f"the conformal map's lattice kept {left} flipped triangle{'s' if left > 1 else ''}"
+    kept_body = np.ones(len(mesh.faces), dtype=bool)
+    kept_body[sm.left_out_faces] = False
+    far = farthest_sample(mesh, out, faces=kept_body)
+    if not left and far <= FAR_SAMPLE:
+        return out, stats
+    why = (f"the conformal map's lattice kept {left} flipped triangle{'s' if left != 1 else ''}" if left else
+           f"the conformal map's lattice is {100 * far:.1f}% of the diagonal from a part of the source")
     other, other_stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why)
-    tried = None if other is None else {"flipped": _flipped_left(other_stats),
-                                         "uncovered_check": other_stats["uncovered_check"]}
-    if (other is not None and tried["flipped"] is not None and tried["flipped"] < left
-            and tried["uncovered_check"] <= max(stats["uncovered_check"], MAX_UNCOVERED)):
-        other_stats["conformal_tried"] = {"flipped": left, "uncovered_check": stats["uncovered_check"]}
+    mine = {"flipped": left, "farthest_sample": far, "uncovered_check": stats["uncovered_check"]}
+    if other is None:
+        stats["embedding_tried"] = other_stats
+        return out, stats
+    tried = {"flipped": _flipped_left(other_stats), "farthest_sample": farthest_sample(mesh, other, faces=kept_body),
+             "uncovered_check": other_stats["uncovered_check"]}
+    better = tried["flipped"] is not None and (
+        tried["flipped"] < left or (tried["flipped"] == left and far > FAR_SAMPLE and tried["farthest_sample"] < far))
+    if (better and tried["uncovered_check"] <= max(stats["uncovered_check"], MAX_UNCOVERED)
+            and tried["farthest_sample"] <= max(far, FAR_SAMPLE)):
+        other_stats["conformal_tried"] = mine
         return other, other_stats
-    stats["embedding_tried"] = tried if other is not None else other_stats
+    stats["embedding_tried"] = tried
     return out, stats
 
 
@@ -690,8 +731,8 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
             if out is not None and stats["uncovered_check"] > MAX_UNCOVERED:
                 out, stats = _refine_split(mesh, lattice, settings, out, stats, envelope_share)
             if out is not None:
-                out, stats = _embedding_if_flipped(mesh, lattice, settings, sm, closest, envelope_share, caster,
-                                                   out, stats)
+                out, stats = _second_try_from_embedding(mesh, lattice, settings, sm, closest, envelope_share,
+                                                        caster, out, stats)
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:

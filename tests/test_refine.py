@@ -185,7 +185,8 @@ def test_flip_repair_turns_lattice_triangles_back_onto_the_surface(assets):
 def test_the_flip_mask_the_repair_keeps_is_the_full_flip_test(assets, monkeypatch):
     """The repair keeps the report's flip test of its lattice up to date (``flipped=``), and the local
     relaxation around what it leaves tests again only the faces it moved: the masks are those of a full
-    test, face by face (the penguin leaves the repair with flips, so both paths run)."""
+    test, face by face (the penguin leaves the repair with flips, so both paths run; on the conformal
+    map's lattice: the second try from the progressive embedding is left out)."""
     from morph import refine as refine_module
 
     mesh = load_mesh(assets / "odedstein_meshes/penguin/penguin.obj")
@@ -204,7 +205,7 @@ def test_the_flip_mask_the_repair_keeps_is_the_full_flip_test(assets, monkeypatc
             seen.append(stats["flipped_after"])
         return out, stats
     monkeypatch.setattr(refine_module, "repair_flips", checked)
-    monkeypatch.setattr(refine_module, "_embedding_if_flipped", lambda *a: a[-2:])
+    monkeypatch.setattr(refine_module, "_second_try_from_embedding", lambda *a: a[-2:])
     res = fit(mesh, FitSettings(refine=True))
     assert len(seen) == 2 and res.stats.refine["flip_repair"]["local_relax"]["kept"], seen
     # one face's answer is its own, whatever is asked with it
@@ -237,7 +238,7 @@ def test_the_repair_after_a_local_relaxation_gives_up_only_where_it_would_not_be
             calls.append((limit, stats, full))
         return out, stats
     monkeypatch.setattr(refine_module, "repair_flips", checked)
-    monkeypatch.setattr(refine_module, "_embedding_if_flipped", lambda *a: a[-2:])
+    monkeypatch.setattr(refine_module, "_second_try_from_embedding", lambda *a: a[-2:])
     res = fit(mesh, FitSettings(refine=True))
     assert len(calls) == 1, calls
     limit, stats, full = calls[0]
@@ -340,6 +341,38 @@ def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding
     d = ClosestPointIndex(mesh.vertices, mesh.faces).query(res.lattice.positions).distance
     assert d.max() < 1e-9 * mesh.diagonal
 
+
+
+def _fish_source() -> SourceMesh:
+    """A star-shaped fish: an ellipsoid body (2 x 1.1 x 0.8) with a tail fin and a dorsal fin, both thin
+    across (a Gaussian of width about 0.09 in the direction's z), on a 64 x 96 lat-long grid."""
+    from morph.lattice import lattice_faces, unit_points, vertex_normals
+
+    d = unit_points(64, 96)
+    thin = np.exp(-120.0 * d[:, 2] ** 2)
+    r = (1 / np.sqrt((d[:, 0] / 1.0) ** 2 + (d[:, 1] / 0.55) ** 2 + (d[:, 2] / 0.4) ** 2)
+         + 0.9 * thin * np.clip(-d[:, 0], 0, 1) ** 12 + 0.35 * thin * np.clip(d[:, 1], 0, 1) ** 10)
+    v, f = d * r[:, None], lattice_faces(64, 96)
+    return SourceMesh(path="fish", vertices=v, faces=f, normals=vertex_normals(v, f), uv=None, vertex_colors=None,
+                      face_colors=None, face_material=np.zeros(len(f), dtype=np.int64),
+                      materials=(Material("grey", np.full(3, 0.5)),), face_geometry=np.zeros(len(f), dtype=np.int64),
+                      geometry_names=("fish",))
+
+
+def test_fins_the_conformal_map_leaves_short_are_reached_from_the_progressive_embedding():
+    """The fish's fin tips: the conformal map's lattice has no flipped triangle there but stays more than
+    ``FAR_SAMPLE`` (2% of the diagonal) from them, so the refinement runs again from the progressive
+    embedding and keeps that lattice, which meets the star-like tier's Hausdorff limit (2%)."""
+    from morph.refine import FAR_SAMPLE
+
+    mesh = _fish_source()
+    res = fit(mesh, FitSettings(refine=True))
+    r = res.stats.refine
+    assert "progressive embedding" in r["method"], r["method"]
+    tried = r["conformal_tried"]
+    assert tried["flipped"] == 0 and tried["farthest_sample"] > FAR_SAMPLE, tried
+    report = fit_report(mesh, res.lattice, res.stats)
+    assert report["distance"]["hausdorff_pct"] <= 2.0 and report["quality"]["flipped"] == 0, report["distance"]
 
 
 def test_the_splits_of_one_level_are_independent():
