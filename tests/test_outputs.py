@@ -13,6 +13,7 @@ from morph.fit import fit
 from morph.lattice import Lattice
 from morph.lattice_file import load_lattice, save_lattice
 from morph.mesh_io import load_mesh
+from morph.refine import FAR_SAMPLE
 from morph.report import face_quality
 from morph.settings import FitSettings
 
@@ -111,10 +112,13 @@ def test_cli_fits_every_genus0_mesh(tmp_path, assets, morph_cli):
             # an edge; not where the map was made on a coarse source split 1-to-4) ...
             assert flipped == mend["flipped_after"], (rel, mend)
             # ... and where the conformal map's lattice keeps flipped triangles, the refinement from the
-            # progressive embedding is tried, and kept only where it leaves fewer
+            # progressive embedding is tried, and kept only where it leaves fewer (or as many, where the
+            # conformal one stayed farther than FAR_SAMPLE from a part of the source)
             if "conformal_tried" in refinement:
+                tried = refinement["conformal_tried"]
                 assert "progressive embedding" in refinement["method"], refinement["method"]
-                assert flipped < refinement["conformal_tried"]["flipped"], refinement["conformal_tried"]
+                assert flipped < tried["flipped"] or (flipped == tried["flipped"]
+                                                      and tried["farthest_sample"] > FAR_SAMPLE), tried
             elif flipped and "progressive embedding" not in refinement["method"]:
                 assert "embedding_tried" in refinement, rel
         if stem in ("LeePerrySmith", "spot_triangulated", "blub_triangulated"):
