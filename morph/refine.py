@@ -144,20 +144,29 @@ def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarr
 #: a source sample farther than this share of the diagonal from the conformal map's lattice (the star-like
 #: tier's Hausdorff limit) marks a thin part that map left short: the progressive embedding is tried too
 #: (:func:`_second_try_from_embedding`; a fish's fins about 0.09 of its length across: 3.1%, the
-#: embedding's 0.74%; the repository's meshes 0.4-1.1% on the bodies the map keeps)
+#: embedding's 0.74%; the repository's meshes 0.4-1.1% on the bodies the map keeps). That is at the
+#: issue's 64 x 128 lattice (``FAR_POINTS`` points); a coarser lattice, whose spacing is larger, gets it
+#: times the spacing's ratio (a 32 x 64 lattice: 4%): LeePerrySmith's 32 x 64 lattice is 2.3% from its
+#: farthest sample, and the embedding was tried for nothing (1.1 -> 5.0 s)
 FAR_SAMPLE = 0.02
+FAR_POINTS = 64 * 128 + 2
+
+
+def far_limit(lattice: Lattice) -> float:
+    """``FAR_SAMPLE`` for this lattice's resolution (share of the diagonal)."""
+    return FAR_SAMPLE * max(1.0, float(np.sqrt(FAR_POINTS / lattice.n_points)))
 
 
 def farthest_sample(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarray | None = None) -> float:
     """The largest distance from :func:`uncovered_share`'s samples (``faces``: of those source faces) to
     the lattice, as a share of the diagonal of the box in the lattice frame: exact where it is above
-    ``FAR_SAMPLE``, and at most ``FAR_SAMPLE`` otherwise (then an upper bound); where more than a tenth of
-    the samples are that far, the bound (which can only overstate)."""
+    :func:`far_limit`, and at most that otherwise (then an upper bound); where more than a tenth of the
+    samples are that far, the bound (which can only overstate)."""
     from .closest import sample_surface
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces if faces is None else mesh.faces[faces], samples, seed=3)
     diagonal = frame_diagonal(mesh, lattice)
-    thr = FAR_SAMPLE * diagonal
+    thr = far_limit(lattice) * diagonal
     index = ClosestPointIndex(lattice.positions, lattice.faces, site_percentile=UNCOVERED_SITE_PERCENTILE)
     d = index.query(pts, k=8, exact=False).distance
     far = np.flatnonzero(d > thr)
@@ -630,11 +639,11 @@ def _flipped_left(stats: dict) -> int | None:
 def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh, closest, envelope_share, caster,
                                out: Lattice, stats: dict) -> tuple[Lattice, dict]:
     """Where the conformal map's lattice ``out`` (``stats``) is left with flipped triangles, or leaves a
-    source sample farther than ``FAR_SAMPLE`` from it (:func:`farthest_sample`, on the bodies the map
+    source sample farther than :func:`far_limit` from it (:func:`farthest_sample`, on the bodies the map
     keeps), the refinement again from the progressive embedding (:mod:`morph.sphere_embed`). Its lattice
     is kept where it leaves fewer flipped triangles, or as many and its farthest sample nearer, and at
     most ``MAX_UNCOVERED`` uncovered (or no more than the conformal one, where that left more), its
-    farthest sample no farther than the conformal one's or ``FAR_SAMPLE``: a flipped triangle shows in a
+    farthest sample no farther than the conformal one's or that limit: a flipped triangle shows in a
     render, a lattice a little farther off than 0.5% of the diagonal over 1% more of the area does not
     (blub: 0.2 -> 1.4% uncovered, F-score 0.993 -> 0.988).
 
@@ -651,8 +660,8 @@ def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh,
         return out, stats
     kept_body = np.ones(len(mesh.faces), dtype=bool)
     kept_body[sm.left_out_faces] = False
-    far = farthest_sample(mesh, out, faces=kept_body)
-    if not left and far <= FAR_SAMPLE:
+    far, limit = farthest_sample(mesh, out, faces=kept_body), far_limit(out)
+    if not left and far <= limit:
         return out, stats
     why = (f"the conformal map's lattice kept {left} flipped triangle{'s' if left != 1 else ''}" if left else
            f"the conformal map's lattice is {100 * far:.1f}% of the diagonal from a part of the source")
@@ -664,9 +673,9 @@ def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh,
     tried = {"flipped": _flipped_left(other_stats), "farthest_sample": farthest_sample(mesh, other, faces=kept_body),
              "uncovered_check": other_stats["uncovered_check"]}
     better = tried["flipped"] is not None and (
-        tried["flipped"] < left or (tried["flipped"] == left and far > FAR_SAMPLE and tried["farthest_sample"] < far))
+        tried["flipped"] < left or (tried["flipped"] == left and far > limit and tried["farthest_sample"] < far))
     if (better and tried["uncovered_check"] <= max(stats["uncovered_check"], MAX_UNCOVERED)
-            and tried["farthest_sample"] <= max(far, FAR_SAMPLE)):
+            and tried["farthest_sample"] <= max(far, limit)):
         other_stats["conformal_tried"] = mine
         return other, other_stats
     stats["embedding_tried"] = tried
