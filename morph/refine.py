@@ -121,24 +121,33 @@ def frame_diagonal(mesh, lattice: Lattice) -> float:
 UNCOVERED_SITE_PERCENTILE = 90
 
 
-def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarray | None = None) -> float:
-    """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
-    the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
-    samples. The best of the triangles of the nearest sites of the lattice's closest-point index is an
-    upper bound of each sample's distance, so a sample within the threshold of it is covered for sure;
-    only the others get the exact query (a lattice with long thin triangles makes those slow, so not
-    where more than a tenth are far: then the bound, which can only overstate, is returned). ``faces``:
-    the source faces to sample (a mask or indices; all by default)."""
+def _sample_distances(mesh, lattice: Lattice, share: float, samples: int, faces, far_exact: bool):
+    """Distances ``(samples,)`` of uniform samples of the source (fixed seed; ``faces``: of those source
+    faces, a mask or indices, all where None) from the lattice, and the diagonal of the box in the lattice
+    frame. The best of the triangles of the nearest sites of the lattice's closest-point index is an
+    upper bound of each; only those above ``share`` of the diagonal get the exact query (exact all the
+    way where ``far_exact``, else only whether within it), and not where more than a tenth are that far
+    (a lattice with long thin triangles makes those slow: then the bound, which can only overstate)."""
     from .closest import sample_surface
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces if faces is None else mesh.faces[faces], samples, seed=3)
-    thr = 0.005 * frame_diagonal(mesh, lattice)
+    diagonal = frame_diagonal(mesh, lattice)
+    thr = share * diagonal
     index = ClosestPointIndex(lattice.positions, lattice.faces, site_percentile=UNCOVERED_SITE_PERCENTILE)
     d = index.query(pts, k=8, exact=False).distance
     far = np.flatnonzero(d > thr)
     if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the bound will do
-        d[far] = index.query(pts[far], within=thr).distance     # (only whether within thr counts)
-    return float((d > thr).mean())
+        d[far] = index.query(pts[far], within=None if far_exact else thr).distance
+    return d, diagonal
+
+
+def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarray | None = None) -> float:
+    """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
+    the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
+    samples (:func:`_sample_distances`; a sample within the threshold of its bound is covered for sure).
+    ``faces``: the source faces to sample (a mask or indices; all by default)."""
+    d, diagonal = _sample_distances(mesh, lattice, 0.005, samples, faces, far_exact=False)
+    return float((d > 0.005 * diagonal).mean())
 
 
 #: a source sample farther than this share of the diagonal from the conformal map's lattice (the star-like
@@ -161,17 +170,8 @@ def farthest_sample(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarr
     """The largest distance from :func:`uncovered_share`'s samples (``faces``: of those source faces) to
     the lattice, as a share of the diagonal of the box in the lattice frame: exact where it is above
     :func:`far_limit`, and at most that otherwise (then an upper bound); where more than a tenth of the
-    samples are that far, the bound (which can only overstate)."""
-    from .closest import sample_surface
-
-    pts, _ = sample_surface(mesh.vertices, mesh.faces if faces is None else mesh.faces[faces], samples, seed=3)
-    diagonal = frame_diagonal(mesh, lattice)
-    thr = far_limit(lattice) * diagonal
-    index = ClosestPointIndex(lattice.positions, lattice.faces, site_percentile=UNCOVERED_SITE_PERCENTILE)
-    d = index.query(pts, k=8, exact=False).distance
-    far = np.flatnonzero(d > thr)
-    if 0 < len(far) <= 0.1 * samples:
-        d[far] = index.query(pts[far]).distance
+    samples are that far, the bound (:func:`_sample_distances`)."""
+    d, diagonal = _sample_distances(mesh, lattice, far_limit(lattice), samples, faces, far_exact=True)
     return float(d.max()) / diagonal
 
 
