@@ -50,7 +50,7 @@ def method_label(r: dict) -> str:
     diagonal away: ``morph.refine.FAR_SAMPLE``); or ``env (why)``."""
     if "why_not_spherical" in r:
         return f"env ({r['why_not_spherical']})"
-    label = "emb" if "progressive embedding" in r.get("method", "") else "sph"
+    label = "emb" if r.get("map") == "progressive embedding" else "sph"
     label += "+relax" if (r.get("relax") or {}).get("kept") else ""
     if "conformal_tried" in r:
         tried = r["conformal_tried"]

@@ -33,10 +33,11 @@ lattice through a **map from the sphere onto the source** whenever the source al
   are moved where that lines them up (the repair's alignment round: spot's normals 8.3 -> 7.1 degrees),
   and the corners of triangles that stand across a crease of the source go onto it (the crease round,
   :mod:`morph.creases`: Suzanne's normals 8.2 -> 6.4 degrees, the Vase's 4.8 -> 2.9).
-  Where the conformal map's lattice is still left with flipped triangles after all that, or stays more
+  Where the conformal map's lattice is still left with flipped triangles after its repair, or stays more
   than ``FAR_SAMPLE`` from a part of the source (a thin fin's tip), the whole refinement runs again from
   the progressive embedding, whose lattice is kept where it leaves fewer flipped triangles, or as many
-  and nothing as far (:func:`_second_try_from_embedding`: blub's fins and tail, a fish's fin tips).
+  and nothing as far (:func:`_second_try_from_embedding`: blub's fins and tail, a fish's fin tips); the
+  two are compared before the alignment and crease rounds, which run on the one kept (:class:`_MapFit`).
   Everything is invariant under rotating, translating and scaling the source together with the lattice
   frame.
   Where another body plugs a hole of the kept one (eyes in their sockets), the lattice points on the
@@ -294,7 +295,38 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                      closest: ClosestPointIndex | None = None, envelope_share=None,
                      caster=None, embedding: str | None = None) -> tuple[Lattice, dict]:
     """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
-    or ``(None, why not)`` where no usable map was found. The map starts from the conformal map, or from
+    or ``(None, why not)`` where no usable map was found (:func:`_map_fit`, finished)."""
+    fit, why = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding)
+    return (None, why) if fit is None else fit.finish()
+
+
+class _MapFit:
+    """A spherical-map refinement up to its flip repair (:func:`_map_fit`): the lattice's ``positions``
+    so far, its ``stats`` so far (``"flip_repair"`` without the rounds'), and :meth:`finish`, which runs
+    the repair's alignment and crease rounds (:func:`_finishing_rounds`) and makes the lattice with its
+    attributes: ``(lattice, stats)``. The rounds run once, on the fit that is kept: the second try
+    (:func:`_second_try_from_embedding`) and the split source (:func:`_refine_split`) compare fits
+    before them (they move points along the surface, never farther than 0.5% of the diagonal where
+    they were nearer, and leave no triangle flipped that was not; blub's conformal attempt's rounds took
+    600-700 ms, for a lattice that was not kept)."""
+
+    def __init__(self, positions: np.ndarray, stats: dict, finish=None, done: tuple | None = None):
+        self.positions, self.stats, self._finish, self._done = positions, stats, finish, done
+
+    @classmethod
+    def finished(cls, out: Lattice, stats: dict) -> "_MapFit":
+        """A fit whose lattice ``out`` is made already."""
+        return cls(out.positions, stats, done=(out, stats))
+
+    def finish(self) -> tuple[Lattice, dict]:
+        if self._done is None:
+            self._done = self._finish()
+        return self._done
+
+
+def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestPointIndex | None = None,
+             envelope_share=None, caster=None, embedding: str | None = None) -> tuple[_MapFit | None, str | None]:
+    """:func:`refine_spherical` up to its flip repair: ``(a _MapFit, None)``, or ``(None, why not)``. The map starts from the conformal map, or from
     the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
     than ``MAX_CONFORMAL_SPREAD``, or where ``embedding`` (the reason, for the stats) is given. A map
     that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed (:mod:`morph.lattice_relax`), kept
@@ -444,26 +476,40 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
             tries_envelope = False
     if tries_envelope:
         envelope_share.start()
-    arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
-    (positions, face, bary), mend = _repair(q, placed, lattice, place, closest, mesh, ~keep, density, arcs)
+    placed, mend, qr = _repair(q, placed, lattice, place, closest, mesh, ~keep, density)
     if tries_envelope and envelope_share() < share:    # the envelope's lattice is kept
-        (positions, face, bary), mend = (x.copy() for x in placed), None
-    status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
-    if keep.any():
-        positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
-        status[keep] = lattice.status[keep]
-    at = attributes_at(mesh, face, bary, settings.vertex_average)
-    out = lattice.replace(positions=positions, normals=at.normals, colors=at.colors, uv=at.uv, status=status,
-                          color_case=at.case, face=face, bary=bary, material=at.material)
+        placed, mend = tuple(x.copy() for x in placed), None
     misfit = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", hit_sphere @ rot.T, directions[hit]), -1, 1)))
-    return out, {"method": f"spherical map ({start}), turned to the stage-1 hits",
-                 "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
-                 "layout_pull": pull, "pole_caps": caps, "uncovered_check": share, "flip_repair": mend, "relax": relax,
-                 "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
-                 "repairs": list(sm.notes) + ([f"{plugs.count} holes plugged by the bodies left out (eyes in their "
-                                               "sockets): the lattice follows those bodies there"] if plugs.any else []),
-                 "left_out_area_share": sm.left_out_area_share, "envelope_skipped": envelope_skipped,
-                 "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
+    stats = {"method": f"spherical map ({start}), turned to the stage-1 hits",
+             "map": "progressive embedding" if why is not None else "conformal map",
+             "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
+             "layout_pull": pull, "pole_caps": caps, "uncovered_check": share, "flip_repair": mend, "relax": relax,
+             "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
+             "repairs": list(sm.notes) + ([f"{plugs.count} holes plugged by the bodies left out (eyes in their "
+                                           "sockets): the lattice follows those bodies there"] if plugs.any else []),
+             "left_out_area_share": sm.left_out_area_share, "envelope_skipped": envelope_skipped,
+             "map_ms": (t_map - t0) * 1e3, "time_ms": (time.perf_counter() - t0) * 1e3}
+
+    def finish():
+        t1 = time.perf_counter()
+        positions, face, bary = placed
+        if mend is not None:
+            arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
+            positions, face, bary = _finishing_rounds(qr, placed, mend, lattice, place, closest, mesh, ~keep, arcs)
+        status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
+        if keep.any():
+            positions, face, bary = positions.copy(), face.copy(), bary.copy()
+            positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
+            status[keep] = lattice.status[keep]
+        at = attributes_at(mesh, face, bary, settings.vertex_average)
+        out = lattice.replace(positions=positions, normals=at.normals, colors=at.colors, uv=at.uv, status=status,
+                              color_case=at.case, face=face, bary=bary, material=at.material)
+        stats["time_ms"] += (time.perf_counter() - t1) * 1e3
+        return out, stats
+
+    so_far = placed[0].copy()
+    so_far[keep] = lattice.positions[keep]
+    return _MapFit(so_far, stats, finish), None
 
 
 def _in_order(fn, args: list, workers: int = 2):
@@ -515,15 +561,13 @@ CREASE_DEG = 10.0
 CREASE_PASSES = 4
 
 
-def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density, creases=None) -> tuple[tuple, dict]:
+def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density) -> tuple[tuple, dict, np.ndarray]:
     """The flip repair (:mod:`morph.flip_repair`) of the lattice at directions ``q`` (placed: ``placed``);
     where it leaves a few flipped triangles, the lattice relaxed around them (``LOCAL_RELAX_*``,
     :mod:`morph.lattice_relax` with ``density``) and repaired again, kept if fewer are left (blub's two
-    on its tail, where the map left triangles of 7% of the diagonal: 2 -> 0); then the repair's
-    alignment round (``ALIGN_PASSES``), and the crease round (``CREASE_PASSES``, where ``creases``, the
-    map's :class:`morph.creases.CreaseArcs`, has any). Returns the placement and the repair's stats, with
-    ``"local_relax"``: what the local step did (None where none was left), ``"align"`` and ``"creases"``:
-    the rounds' stats and times, and ``"sphere_folds"``: lattice faces folded on the sphere (0)."""
+    on its tail, where the map left triangles of 7% of the diagonal: 2 -> 0). Returns the placement, the
+    repair's stats, with ``"local_relax"``: what the local step did (None where none was left), and the
+    directions; :func:`_finishing_rounds` goes on from them."""
     faces = lattice.faces
     qr = q.copy()
     flipped = flipped_faces(placed, faces, closest, mesh)     # (kept up to date by the repair)
@@ -531,9 +575,18 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density,
     mend["local_relax"] = None
     if mend["flipped_after"]:
         out, mend, qr = _relax_around_flips(qr, out, mend, lattice, place, closest, mesh, movable, density, flipped)
-    # last, the triangles still turned away from the surface
+    return out, mend, qr
+
+
+def _finishing_rounds(qr, placed, mend: dict, lattice: Lattice, place, closest, mesh, movable, creases=None) -> tuple:
+    """After :func:`_repair` (its directions ``qr``, moved in place, its placement ``placed`` and stats
+    ``mend``): the repair's alignment round (``ALIGN_PASSES``), then the crease round (``CREASE_PASSES``,
+    where ``creases``, the map's :class:`morph.creases.CreaseArcs`, has any). Returns the placement;
+    ``mend`` gains ``"align"`` and ``"creases"``: the rounds' stats and times, and ``"sphere_folds"``:
+    lattice faces folded on the sphere (0)."""
+    faces = lattice.faces
     t0 = time.perf_counter()
-    out, mend["align"] = repair_flips(qr, out, faces, place, closest, mesh, movable, passes=ALIGN_PASSES, align=True,
+    out, mend["align"] = repair_flips(qr, placed, faces, place, closest, mesh, movable, passes=ALIGN_PASSES, align=True,
                                       diagonal=frame_diagonal(mesh, lattice))
     mend["align"]["time_ms"] = (time.perf_counter() - t0) * 1e3
     if creases is not None and creases.count:
@@ -543,7 +596,7 @@ def _repair(q, placed, lattice: Lattice, place, closest, mesh, movable, density,
         mend["creases"]["time_ms"] = (time.perf_counter() - t0) * 1e3
     # (the grid must not fold on the sphere: every round keeps it so)
     mend["sphere_folds"] = int(spherical.sphere_flips(qr, faces).sum())
-    return out, mend
+    return out
 
 
 def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, movable, density, flipped):
@@ -589,32 +642,33 @@ def _relax_around_flips(qr, out, mend, lattice: Lattice, place, closest, mesh, m
 COARSE_POINTS_PER_FACE = 8
 
 
-def _refine_split(mesh, lattice: Lattice, settings, out: Lattice, stats: dict, envelope_share) -> tuple[Lattice, dict]:
+def _refine_split(mesh, lattice: Lattice, settings, fit: _MapFit, envelope_share) -> _MapFit:
     """Where the map of a coarse source (more than ``COARSE_POINTS_PER_FACE`` lattice points per face)
     leaves more than ``MAX_UNCOVERED`` uncovered, besides the bodies it left out (the bucket's handle:
     no split can cover that): the spherical refinement again on the source split
     1-to-4 until there are two points per face or fewer (:mod:`morph.source_split`), kept where it
     leaves at most ``RELAX_KEEP`` of the uncovered share; its points' faces and barycentrics are turned
-    back into the source's, and the attributes read there. Otherwise ``(out, stats)`` as they were."""
+    back into the source's, and the attributes read there. Otherwise ``fit`` as it was (its rounds not run yet)."""
+    stats = fit.stats
     if (len(mesh.faces) * COARSE_POINTS_PER_FACE > lattice.n_points
             or stats["uncovered_check"] - stats["left_out_area_share"] <= MAX_UNCOVERED):   # (bodies left out)
-        return out, stats
+        return fit
     levels = split_levels(len(mesh.faces), lattice.n_points)
     split = split_source(mesh, levels)
     sm, _ = sphere_mesh(*split.mesh.welded)
     if sm is None:
-        return out, stats
+        return fit
     face, bary = to_child(split, lattice.face, lattice.bary)
     fine, fine_stats = refine_spherical(split.mesh, lattice.replace(face=face, bary=bary), settings, sm,
                                         envelope_share=envelope_share)
     if fine is None:
         stats["split_uncovered_check"] = None
-        return out, stats
+        return fit
     # (measured on the source's own samples, as the map's was)
     share = uncovered_share(mesh, fine)
     if share >= RELAX_KEEP * stats["uncovered_check"]:
         stats["split_uncovered_check"] = share
-        return out, stats
+        return fit
     face, bary = to_parent(split, fine.face, fine.bary)
     at = attributes_at(mesh, face, bary, settings.vertex_average)     # (every refined point has a face)
     fine = fine.replace(face=face, bary=bary, normals=at.normals, colors=at.colors, uv=at.uv, color_case=at.case,
@@ -627,7 +681,7 @@ def _refine_split(mesh, lattice: Lattice, settings, out: Lattice, stats: dict, e
     fine_stats["split"] = {"levels": levels, "faces": len(split.mesh.faces), "uncovered_unsplit": stats["uncovered_check"],
                            "time_ms": fine_stats["time_ms"]}
     fine_stats["time_ms"] += stats["time_ms"]
-    return fine, fine_stats
+    return _MapFit.finished(fine, fine_stats)
 
 
 def _flipped_left(stats: dict) -> int | None:
@@ -637,15 +691,16 @@ def _flipped_left(stats: dict) -> int | None:
 
 
 def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh, closest, envelope_share, caster,
-                               out: Lattice, stats: dict) -> tuple[Lattice, dict]:
-    """Where the conformal map's lattice ``out`` (``stats``) is left with flipped triangles, or leaves a
-    source sample farther than :func:`far_limit` from it (:func:`farthest_sample`, on the bodies the map
-    keeps), the refinement again from the progressive embedding (:mod:`morph.sphere_embed`). Its lattice
-    is kept where it leaves fewer flipped triangles, or as many and its farthest sample nearer, and at
-    most ``MAX_UNCOVERED`` uncovered (or no more than the conformal one, where that left more), its
-    farthest sample no farther than the conformal one's or that limit: a flipped triangle shows in a
-    render, a lattice a little farther off than 0.5% of the diagonal over 1% more of the area does not
-    (blub: 0.2 -> 1.4% uncovered, F-score 0.993 -> 0.988).
+                               fit: _MapFit) -> _MapFit:
+    """Where the conformal map's lattice (``fit``, before its finishing rounds: :class:`_MapFit`) is left
+    with flipped triangles, or leaves a source sample farther than :func:`far_limit` from it
+    (:func:`farthest_sample`, on the bodies the map keeps), the refinement again from the progressive
+    embedding (:mod:`morph.sphere_embed`). Its lattice is kept where it leaves fewer flipped triangles,
+    or as many and its farthest sample nearer, and at most ``MAX_UNCOVERED`` uncovered (or no more than
+    the conformal one, where that left more), its farthest sample no farther than the conformal one's
+    or that limit: a flipped triangle shows in a render, a lattice a little farther off than 0.5% of the
+    diagonal over 1% more of the area does not (blub: 0.2 -> 1.4% uncovered, F-score 0.993 -> 0.988).
+    The two are compared before their rounds, which run on the one kept only.
 
     The embedding spreads the map over thin parts by their stretch, where the density flow stalls on
     their tiny triangles. Over 5 turns of the lattice frame: blub (fins and tail) 3-5 flipped -> 0 in
@@ -655,31 +710,35 @@ def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh,
     not the first. ``"embedding_tried"`` in the stats says what it left where it was not kept,
     ``"conformal_tried"`` what the conformal map's lattice left where it was. Not where the map was made
     on the split source (:func:`_refine_split`: a coarse source, whose repair counted on the split one)."""
+    stats = fit.stats
     left = _flipped_left(stats)
-    if left is None or "progressive embedding" in stats["method"] or "split" in stats:
-        return out, stats
+    if left is None or stats.get("map") != "conformal map" or "split" in stats:
+        return fit
     kept_body = np.ones(len(mesh.faces), dtype=bool)
     kept_body[sm.left_out_faces] = False
-    far, limit = farthest_sample(mesh, out, faces=kept_body), far_limit(out)
+
+    def farthest(f: _MapFit) -> float:
+        return farthest_sample(mesh, lattice.replace(positions=f.positions), faces=kept_body)
+    far, limit = farthest(fit), far_limit(lattice)
     if not left and far <= limit:
-        return out, stats
+        return fit
     why = (f"the conformal map's lattice kept {left} flipped triangle{'s' if left != 1 else ''}" if left else
            f"the conformal map's lattice is {100 * far:.1f}% of the diagonal from a part of the source")
-    other, other_stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why)
+    other, why_not = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why)
     mine = {"flipped": left, "farthest_sample": far, "uncovered_check": stats["uncovered_check"]}
     if other is None:
-        stats["embedding_tried"] = other_stats
-        return out, stats
-    tried = {"flipped": _flipped_left(other_stats), "farthest_sample": farthest_sample(mesh, other, faces=kept_body),
-             "uncovered_check": other_stats["uncovered_check"]}
+        stats["embedding_tried"] = why_not
+        return fit
+    tried = {"flipped": _flipped_left(other.stats), "farthest_sample": farthest(other),
+             "uncovered_check": other.stats["uncovered_check"]}
     better = tried["flipped"] is not None and (
         tried["flipped"] < left or (tried["flipped"] == left and far > limit and tried["farthest_sample"] < far))
     if (better and tried["uncovered_check"] <= max(stats["uncovered_check"], MAX_UNCOVERED)
             and tried["farthest_sample"] <= max(far, limit)):
-        other_stats["conformal_tried"] = mine
-        return other, other_stats
+        other.stats["conformal_tried"] = mine
+        return other
     stats["embedding_tried"] = tried
-    return out, stats
+    return fit
 
 
 class _Envelope:
@@ -736,12 +795,12 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
-            out, stats = refine_spherical(mesh, lattice, settings, sm, closest, envelope_share, caster)
-            if out is not None and stats["uncovered_check"] > MAX_UNCOVERED:
-                out, stats = _refine_split(mesh, lattice, settings, out, stats, envelope_share)
-            if out is not None:
-                out, stats = _second_try_from_embedding(mesh, lattice, settings, sm, closest, envelope_share,
-                                                        caster, out, stats)
+            first, stats = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster)
+            if first is not None:
+                if first.stats["uncovered_check"] > MAX_UNCOVERED:
+                    first = _refine_split(mesh, lattice, settings, first, envelope_share)
+                first = _second_try_from_embedding(mesh, lattice, settings, sm, closest, envelope_share, caster, first)
+                out, stats = first.finish()
         if out is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
     if out is not None:

@@ -205,7 +205,7 @@ def test_the_flip_mask_the_repair_keeps_is_the_full_flip_test(assets, monkeypatc
             seen.append(stats["flipped_after"])
         return out, stats
     monkeypatch.setattr(refine_module, "repair_flips", checked)
-    monkeypatch.setattr(refine_module, "_second_try_from_embedding", lambda *a: a[-2:])
+    monkeypatch.setattr(refine_module, "_second_try_from_embedding", lambda *a: a[-1])
     res = fit(mesh, FitSettings(refine=True))
     assert len(seen) == 2 and res.stats.refine["flip_repair"]["local_relax"]["kept"], seen
     # one face's answer is its own, whatever is asked with it
@@ -238,7 +238,7 @@ def test_the_repair_after_a_local_relaxation_gives_up_only_where_it_would_not_be
             calls.append((limit, stats, full))
         return out, stats
     monkeypatch.setattr(refine_module, "repair_flips", checked)
-    monkeypatch.setattr(refine_module, "_second_try_from_embedding", lambda *a: a[-2:])
+    monkeypatch.setattr(refine_module, "_second_try_from_embedding", lambda *a: a[-1])
     res = fit(mesh, FitSettings(refine=True))
     assert len(calls) == 1, calls
     limit, stats, full = calls[0]
@@ -359,16 +359,28 @@ def _fish_source() -> SourceMesh:
                       geometry_names=("fish",))
 
 
-def test_fins_the_conformal_map_leaves_short_are_reached_from_the_progressive_embedding():
+def test_fins_the_conformal_map_leaves_short_are_reached_from_the_progressive_embedding(monkeypatch):
     """The fish's fin tips: the conformal map's lattice has no flipped triangle there but stays more than
     ``FAR_SAMPLE`` (2% of the diagonal) from them, so the refinement runs again from the progressive
-    embedding and keeps that lattice, which meets the star-like tier's Hausdorff limit (2%)."""
+    embedding and keeps that lattice, which meets the star-like tier's Hausdorff limit (2%). The
+    alignment and crease rounds run once, on the lattice kept: the two maps are compared before them."""
+    from morph import refine as refine_module
+    from morph.flip_repair import repair_flips
     from morph.refine import FAR_SAMPLE
 
+    rounds = []
+
+    def counted(*args, **kwargs):
+        if kwargs.get("align") or kwargs.get("creases") is not None:
+            rounds.append("crease" if kwargs.get("creases") is not None else "align")
+        return repair_flips(*args, **kwargs)
+    monkeypatch.setattr(refine_module, "repair_flips", counted)
     mesh = _fish_source()
     res = fit(mesh, FitSettings(refine=True))
     r = res.stats.refine
-    assert "progressive embedding" in r["method"], r["method"]
+    assert "progressive embedding" in r["method"] and r["map"] == "progressive embedding", r["method"]
+    assert rounds == ["align", "crease"], rounds
+    assert r["flip_repair"]["align"]["passes"] > 0 and r["flip_repair"]["creases"]["passes"] > 0, r["flip_repair"]
     tried = r["conformal_tried"]
     assert tried["flipped"] == 0 and tried["farthest_sample"] > FAR_SAMPLE, tried
     report = fit_report(mesh, res.lattice, res.stats)
