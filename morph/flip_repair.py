@@ -362,20 +362,29 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     return cands, placed, score
 
 
+def _dot_as_einsum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.einsum("...d,...d->...", a, b)`` of vectors ``(..., 3)`` (broadcast), the same values: its sums
+    are ``(a0 b0 + a2 b2) + a1 b1`` here, so the crease round's choices stay those it made with it."""
+    return (a[..., 0] * b[..., 0] + a[..., 2] * b[..., 2]) + a[..., 1] * b[..., 1]
+
+
 def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndarray:
     """Cosines ``(..., 3)`` of triangle normals ``nrm (..., 3)`` with their corners' source faces
     ``cface (..., 3)``, a corner on an edge (barycentrics ``cbary (..., 3, 3)``) taking the better of
     the edge's two faces: a point on a crease belongs to both facets."""
-    cos = np.einsum("...d,...jd->...j", nrm, gather(source_normals, cface))
-    flat_cos, flat_face = cos.reshape(-1, 3), cface.reshape(-1, 3)
-    flat_nrm = nrm.reshape(-1, 3)
-    # (only the corners on an edge, few, found at once: barycentric k of corner ``corner`` of triangle ``tri``)
-    tri, corner, k = np.nonzero(cbary.reshape(-1, 3, 3) <= EDGE_BARY)
-    other = across[flat_face[tri, corner], (k + 1) % 3]              # the face across the edge opposite corner k
+    cos = _dot_as_einsum(nrm[..., None, :], gather(source_normals, cface))
+    # (only the corners on an edge, few, found at once: ``slot`` = triangle * 3 + corner, on the edge
+    # opposite its barycentric ``k``; ascending, a corner at a vertex twice in a row)
+    slot, k = np.divmod(np.flatnonzero(cbary.reshape(-1) <= EDGE_BARY), 3)
+    other = across[cface.reshape(-1)[slot], (k + 1) % 3]              # the face across that edge
     keep = other >= 0
-    tri, corner, other = tri[keep], corner[keep], other[keep]
-    # (a corner at a vertex is on two edges: the best of both, in any order)
-    np.maximum.at(flat_cos, (tri, corner), np.einsum("id,id->i", gather(flat_nrm, tri), gather(source_normals, other)))
+    slot, other = slot[keep], other[keep]
+    if len(slot):
+        across_cos = _dot_as_einsum(gather(nrm.reshape(-1, 3), slot // 3), gather(source_normals, other))
+        # (a corner at a vertex is on two edges: the best of both; np.maximum.at did this 1.6 times slower)
+        first = np.flatnonzero(np.r_[True, slot[1:] != slot[:-1]])
+        flat, at = cos.reshape(-1), slot[first]
+        flat[at] = np.maximum(flat[at], np.maximum.reduceat(across_cos, first))
     return cos
 
 
