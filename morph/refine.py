@@ -305,10 +305,11 @@ class _MapFit:
     so far, its ``stats`` so far (``"flip_repair"`` without the rounds'), and :meth:`finish`, which runs
     the repair's alignment and crease rounds (:func:`_finishing_rounds`) and makes the lattice with its
     attributes: ``(lattice, stats)``. The rounds run once, on the fit that is kept: the second try
-    (:func:`_second_try_from_embedding`) and the split source (:func:`_refine_split`) compare fits
-    before them (they move points along the surface, never farther than 0.5% of the diagonal where
-    they were nearer, and leave no triangle flipped that was not; blub's conformal attempt's rounds took
-    600-700 ms, for a lattice that was not kept)."""
+    (:func:`_second_try_from_embedding`), the split source (:func:`_refine_split`) and the envelope
+    (:func:`refine`) are weighed against a fit before them (the rounds move points along the surface,
+    never farther than 0.5% of the diagonal where they were nearer, and leave no triangle flipped that
+    was not; blub's conformal attempt's rounds took 506 ms, the penguin's embedding's 596, for lattices
+    that were not kept)."""
 
     def __init__(self, positions: np.ndarray, stats: dict, finish=None, done: tuple | None = None):
         self.positions, self.stats, self._finish, self._done = positions, stats, finish, done
@@ -791,25 +792,26 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     # the relaxation moves the lattice off the layout shared across models, so it is the last resort:
     # only where the map leaves more than MAX_UNCOVERED uncovered (then the envelope is measured too)
     envelope_share = None if method == "spherical" else envelope
-    out, stats = None, "refine_method = 'envelope'"
+    fitted, stats = None, "refine_method = 'envelope'"     # (a _MapFit: its rounds run once it is kept)
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
-            first, stats = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster)
-            if first is not None:
-                if first.stats["uncovered_check"] > MAX_UNCOVERED:
-                    first = _refine_split(mesh, lattice, settings, first, envelope_share)
-                first = _second_try_from_embedding(mesh, lattice, settings, sm, closest, envelope_share, caster, first)
-                out, stats = first.finish()
-        if out is None and method == "spherical":
+            fitted, stats = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster)
+            if fitted is not None:
+                if fitted.stats["uncovered_check"] > MAX_UNCOVERED:
+                    fitted = _refine_split(mesh, lattice, settings, fitted, envelope_share)
+                fitted = _second_try_from_embedding(mesh, lattice, settings, sm, closest, envelope_share, caster,
+                                                    fitted)
+                stats = fitted.stats
+        if fitted is None and method == "spherical":
             raise MorphInputError(f"{mesh.path}: fit.refine_method = 'spherical' is not possible: {stats}")
-    if out is not None:
+    if fitted is not None:
         if method == "spherical" or stats["uncovered_check"] <= MAX_UNCOVERED or stats.get("envelope_skipped"):
-            return out, stats
+            return fitted.finish()
         other, other_stats = envelope_fit()
         if other_stats["uncovered_check"] >= stats["uncovered_check"]:
             stats["envelope_uncovered_check"] = other_stats["uncovered_check"]
-            return out, stats
+            return fitted.finish()
         why = f"the spherical map left {100 * stats['uncovered_check']:.1f}% of the area uncovered"
         return other, {**other_stats, "why_not_spherical": why}
     out, other_stats = refine_envelope(mesh, lattice, settings, closest)
