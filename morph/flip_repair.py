@@ -60,7 +60,7 @@ import numpy as np
 
 from .report import least_angles, min_angles
 from .spherical import (corner_max, corner_min, corner_sum, cross, csr_rows, face_across, gather, row_norm, sorted_unique,
-                        sphere_flips)
+                        sphere_flips, sphere_flips_of)
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -218,7 +218,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
         return gather(np.concatenate([current, candidate.reshape((nv * nc,) + current.shape[1:])]), which)
 
     ts = moved(q, cands)
-    fold = sphere_flips(ts.reshape(-1, 3), np.arange(ts.size // 3).reshape(-1, 3)).reshape(nc, -1)
+    fold = sphere_flips_of(ts)
     # only the candidates that move and fold no triangle on the sphere are placed (the others keep the
     # corner's placement: no move, or a candidate that scores inf whatever it is)
     go = ~(_per(slot, nv, fold) > 0)

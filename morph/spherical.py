@@ -368,6 +368,13 @@ def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", cross(b - a, c - a), a + b + c) <= 0
 
 
+def sphere_flips_of(t: np.ndarray) -> np.ndarray:
+    """:func:`sphere_flips` of triangles given by their corners on the sphere ``t (..., 3, 3)``: ``(...)``,
+    the same values (without gathering corners that are already in order)."""
+    a, b, c = (t[..., k, :].reshape(-1, 3) for k in range(3))
+    return (np.einsum("ij,ij->i", cross(b - a, c - a), a + b + c) <= 0).reshape(t.shape[:-2])
+
+
 def conformal_flow(v: np.ndarray, f: np.ndarray, steps: int = 10, dt: float = 0.2) -> np.ndarray:
     """Conformalized mean-curvature flow (module doc, step 1), ``steps`` implicit steps, then the central
     projection onto the unit sphere. ``dt`` is relative to a unit-area surface."""
