@@ -45,8 +45,7 @@ class HolePlugs:
         self.vertices, self.faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
         self.radius = np.zeros(len(sm.faces))
         self.axis = np.zeros((len(sm.faces), 3))
-        self.left_out = np.zeros(len(faces), dtype=bool)
-        self.left_out[sm.left_out_faces] = True
+        self.left_out = sm.left_out_mask(len(faces))
         self.count = 0          # plugged holes
         self.plugging_faces = np.zeros(0, dtype=np.int64)     # left-out faces the plugged holes' probes reach
         self.caster = None

@@ -715,8 +715,7 @@ def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh,
     left = _flipped_left(stats)
     if left is None or stats.get("map") != "conformal map" or "split" in stats:
         return fit
-    kept_body = np.ones(len(mesh.faces), dtype=bool)
-    kept_body[sm.left_out_faces] = False
+    kept_body = ~sm.left_out_mask(len(mesh.faces))
 
     def farthest(f: _MapFit) -> float:
         return farthest_sample(mesh, lattice.replace(positions=f.positions), faces=kept_body)

@@ -41,6 +41,12 @@ class SphereMesh:
     left_out_area_share: float = 0.0
     left_out_faces: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
+    def left_out_mask(self, source_faces: int) -> np.ndarray:
+        """Per source face ``(source_faces,)``: whether it is on a body left out (``left_out_faces``)."""
+        mask = np.zeros(source_faces, dtype=bool)
+        mask[self.left_out_faces] = True
+        return mask
+
     def map_faces(self, source_faces: int) -> np.ndarray:
         """Per source face ``(source_faces,)``: the face of this mesh that it is (-1 where it was left out)."""
         own = np.full(source_faces, -1, dtype=np.int64)
