@@ -485,10 +485,13 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         if flips:
             flipped[near] = _flipped(pos, sface, faces, near, closest, source_normals, mesh.normals_at)
 
+    counts = []     # the last run's count() before its passes and after each
+
     def run(bad, count, passes, scorer=_score, wide=True, chunk=CHUNK, within=None):
         """Passes over the corners of the faces ``bad()`` until ``count()`` stalls; returns the passes.
         ``within(verts)``: the corners among ``verts`` that have a candidate (all where None)."""
         rings, best_count, stale = RINGS, count(), 0
+        counts[:] = [best_count]
         settled = np.zeros(n, dtype=bool)    # scored with its neighbours where they are now: no move
         p = 0
         for p in range(1, passes + 1):
@@ -529,6 +532,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 # (the alignment round's flips: checked at the end)
                 refresh(faces_touching(faces, taken, n), flips=not align)
             c = count()
+            counts.append(c)
             if c < best_count:
                 best_count, stale = c, 0
             else:
@@ -624,4 +628,4 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     label = "straddling" if crease else "misaligned"
     return (pos, sface, sbary), {f"{label}_before": misaligned_before,
                                  f"{label}_after": int((aligned < limit).sum()), "passes": p3,
-                                 "moved": int(moved.sum()), "reverted": reverted}
+                                 "counts": list(counts), "moved": int(moved.sum()), "reverted": reverted}

@@ -557,7 +557,12 @@ ALIGN_PASSES = 4
 #: the one before (triangles off their facets by more than 5 degrees after 1, 2, 3, 4 passes: Triceratops
 #: 6726 -> 5875, 4818, 4172, 3846; LeePerrySmith 12009 -> 11756, 11279, 11055, 10942), so no stall rule
 #: shortens it; without the round, normals LeePerrySmith 6.08 -> 7.00 degrees, spot 5.67 -> 7.27,
-#: Suzanne 6.50 -> 8.23 (over the star tier's 8), Triceratops 6.76 -> 10.27, for 190-440 ms a fit
+#: Suzanne 6.50 -> 8.23 (over the star tier's 8), Triceratops 6.76 -> 10.27, for 190-440 ms a fit.
+#: Its own count (the deviation summed, ``"counts"`` in its stats) falls by 4-12% in the 4th pass, 2-10%
+#: in the 5th and 1-10% in the 6th. 6 passes: normals Male_Casual 12.06 -> 11.89 (under the 12 of its
+#: tier), the Vase 2.73 -> 2.34, Suzanne 6.50 -> 6.23, Triceratops 6.76 -> 6.57; but the round took 50-90
+#: ms more (median of 3), Duck's refinement 883 -> 1011 ms and Suzanne's 936 -> 1025, past the issue's
+#: 1 s, so not kept. No stop on the count's gain picks Male_Casual out: its 5th pass gains 1.9%, Duck's 5%
 CREASE_DEG = 10.0
 CREASE_PASSES = 4
 
