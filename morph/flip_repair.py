@@ -232,6 +232,9 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
         hit[:, 1:] = go[:, 1:] & known[verts]
         hr, hc = np.nonzero(hit)
         cpos[hr, hc], cface[hr, hc], cbary[hr, hc] = (x[verts[hr], hc - 1] for x in (kpos, kface, kbary))
+        # (the others are the crease round's padding, the corner itself where fewer arcs are near: it
+        # keeps its placement, as no move; placing it again took 16-20 calls of the map a fit)
+        go[:, 1:] &= known[verts] & ~hit[:, 1:]
         go &= ~hit
     if go.any():
         cpos[go], cface[go], cbary[go] = place(cands[go])
