@@ -327,16 +327,17 @@ class _MapFit:
 
 def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestPointIndex | None = None,
              envelope_share=None, caster=None, embedding: str | None = None) -> tuple[_MapFit | None, str | None]:
-    """:func:`refine_spherical` up to its flip repair: ``(a _MapFit, None)``, or ``(None, why not)``. The map starts from the conformal map, or from
-    the progressive embedding (:mod:`morph.sphere_embed`) where that folds or squeezes limbs by more
-    than ``MAX_CONFORMAL_SPREAD``, or where ``embedding`` (the reason, for the stats) is given. A map
-    that leaves more than ``MAX_UNCOVERED`` uncovered is relaxed (:mod:`morph.lattice_relax`), kept
-    where that leaves at most ``RELAX_KEEP`` of the share; where ``envelope_share()`` (the envelope
-    refinement's uncovered share, a :class:`_Envelope`, auto only; None: never) is still smaller, the
-    caller keeps the envelope's lattice, so the flip repair's result is not used (``"flip_repair":
-    None``; the envelope runs on a second thread while the repair runs). Lattice points on the fan of a
-    hole that a left-out body plugs are moved onto it (:mod:`morph.hole_plugs`; ``caster``: a ray caster
-    over the source, made here if None and needed)."""
+    """:func:`refine_spherical` up to its flip repair: ``(a _MapFit, None)``, or ``(None, why not)``. The
+    map starts from the conformal map, or from the progressive embedding (:mod:`morph.sphere_embed`)
+    where that folds or squeezes limbs by more than ``MAX_CONFORMAL_SPREAD``, or where ``embedding``
+    (the reason, for the stats) is given. A map that leaves more than ``MAX_UNCOVERED`` uncovered is
+    relaxed (:mod:`morph.lattice_relax`), kept where that leaves at most ``RELAX_KEEP`` of the share;
+    where ``envelope_share()`` (the envelope refinement's uncovered share, a :class:`_Envelope`, auto
+    only; None: never) is still smaller, the caller keeps the envelope's lattice, so the flip repair's
+    result is not used (``"flip_repair": None``, and no finishing rounds; the envelope runs on a second
+    thread while the repair runs). Lattice points on the fan of a hole that a left-out body plugs are
+    moved onto it (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None
+    and needed)."""
     t0 = time.perf_counter()
     v, f, source_face = sm.vertices, sm.faces, sm.source_face
     weight = density_weight(v, f, lattice.n_points)
