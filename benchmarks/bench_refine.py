@@ -10,7 +10,10 @@ thresholds hold (time: at most 1 s for meshes up to 20k triangles).
 
 The time is that of the refinement alone, after one untimed refinement (the first one in a process also
 pays for imports and caches: 0-400 ms more on Duck here); ``--repeat N`` refines each mesh N times and
-prints the median time (run-to-run spread on this 2-core machine: about 10%).
+prints the median time (run-to-run spread on this 2-core machine: about 10% within minutes, but its
+speed drifts: Duck's median 806 ms in one run and 1154 ms in another an hour later, the same lattice).
+A fixed reference workload (:func:`reference_ms`) is timed before and after the table, so that tables
+from different runs can be read against each other.
 """
 
 from __future__ import annotations
@@ -33,6 +36,26 @@ OTHER = ["keenan_crane/bob/bob_tri.obj", "trimesh_models/octagonal_pocket.ply", 
 # the issue's thresholds: Chamfer and Hausdorff in % of the diagonal, F-score at 0.5%, mean normal deviation
 STAR_LIMITS = {"chamfer": 0.1, "hausdorff": 2.0, "fscore": 0.97, "normals": 8.0}
 HARD_LIMITS = {"chamfer": 0.3, "hausdorff": 5.0, "fscore": 0.90, "normals": 12.0}
+
+
+def reference_ms(repeat: int = 5) -> float:
+    """The fastest of ``repeat`` runs of a fixed workload of the refinement's kind, in ms: the exact
+    closest points of 20k points near a 64x128 lat-long sphere (16k triangles) on its closest-point index,
+    and the index built. It reads the host's speed, not the refinement's."""
+    import time
+
+    from morph.closest import ClosestPointIndex
+    from morph.lattice import lattice_faces, unit_points
+
+    v, f = unit_points(64, 128), lattice_faces(64, 128)
+    pts = np.random.default_rng(0).normal(size=(20000, 3))
+    pts *= (1 + 0.01 * np.random.default_rng(1).normal(size=(20000, 1))) / np.linalg.norm(pts, axis=1, keepdims=True)
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        ClosestPointIndex(v, f).query(pts)
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
 
 
 def passes(d: dict, q: dict, limits: dict) -> dict:
@@ -92,6 +115,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1, help="refinements per mesh; the median time is printed")
     repeat = parser.parse_args().repeat
     fit(load_mesh(ASSETS / STAR[0]), FitSettings(refine=True))      # warm-up, untimed
+    print(f"host reference workload (reference_ms): {reference_ms():.0f} ms before the table")
     print(f"{'mesh':24} {'stage':7} {'chamf%':>7} {'haus%':>6} {'F@.5%':>6} {'nrm':>5} {'uncov':>6} {'flip':>5} "
           f"{'degen':>5} {'ang>=2':>6} {'ms':>6} method / thresholds")
     for tier, names, limits in (("star-like", STAR, STAR_LIMITS), ("concave/limbs", HARD, HARD_LIMITS),
@@ -114,6 +138,7 @@ def main() -> None:
                 print(f"{Path(rel).stem[:24]:24} {'refined' if refine else 'paper':7} {figures(d, q, r)} {how}")
             for w in topology_warnings(mesh):
                 print(f"   warning: {w}")
+    print(f"host reference workload (reference_ms): {reference_ms():.0f} ms after the table")
 
 
 if __name__ == "__main__":
