@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .spherical import cross, face_across, gather, normalise, row_norm
+from .spherical import cross, dot_as_einsum, face_across, gather, normalise, row_norm
 
 
 class CreaseArcs:
@@ -64,13 +64,13 @@ class CreaseArcs:
         qq = np.broadcast_to(q[:, None, :], pa.shape)
         nrm = cross(pa, pb)
         nrm = nrm / np.maximum(row_norm(nrm), 1e-300)[..., None]
-        p = qq - np.einsum("ved,ved->ve", qq, nrm)[..., None] * nrm
+        p = qq - dot_as_einsum(qq, nrm)[..., None] * nrm
         p = p / np.maximum(row_norm(p), 1e-300)[..., None]
         # beyond an end of the arc: that end (the source's corner)
-        inside = (np.einsum("ved,ved->ve", cross(pa, p), nrm) >= 0) & (np.einsum("ved,ved->ve", cross(p, pb), nrm) >= 0)
-        end = np.where((np.einsum("ved,ved->ve", qq, pa) >= np.einsum("ved,ved->ve", qq, pb))[..., None], pa, pb)
+        inside = (dot_as_einsum(cross(pa, p), nrm) >= 0) & (dot_as_einsum(cross(p, pb), nrm) >= 0)
+        end = np.where((dot_as_einsum(qq, pa) >= dot_as_einsum(qq, pb))[..., None], pa, pb)
         p = np.where(inside[..., None], p, end)
-        ang = np.arccos(np.clip(np.einsum("ved,ved->ve", qq, p), -1, 1))
+        ang = np.arccos(np.clip(dot_as_einsum(qq, p), -1, 1))
         ang = np.where(ok, ang, np.inf)
         # the edge's split (0 at the ``lo`` end) and the face it is an edge of
         sin_a, sin_b = row_norm(cross(pa, p)), row_norm(cross(p, pb))

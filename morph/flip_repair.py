@@ -59,8 +59,8 @@ from __future__ import annotations
 import numpy as np
 
 from .report import least_angles, min_angles
-from .spherical import (corner_max, corner_min, corner_sum, cross, csr_rows, face_across, gather, row_norm, sorted_unique,
-                        sphere_flips, sphere_flips_of)
+from .spherical import (corner_max, corner_min, corner_sum, cross, csr_rows, dot_as_einsum, face_across, gather, row_norm,
+                        sorted_unique, sphere_flips, sphere_flips_of)
 
 
 #: candidate rings around a corner, in units of its mean distance to its grid neighbours on the sphere
@@ -135,7 +135,7 @@ def _flipped(points: np.ndarray, source_face: np.ndarray, faces: np.ndarray, whi
     t = gather(points, corners)
     nrm = _normals(t)
     centre = corner_sum(t) / 3
-    agree = corner_min(np.einsum("kd,kjd->kj", nrm, gather(source_normals, gather(source_face, corners))))
+    agree = corner_min(dot_as_einsum(nrm[:, None, :], gather(source_normals, gather(source_face, corners))))
     c = closest.query(centre, k=4, exact=False)
     face, bary = c.face, c.bary
     exact = np.flatnonzero((agree < SUSPECT_COS) | (np.einsum("ij,ij->i", nrm, normals_at(face, bary)) < 0))
@@ -271,7 +271,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
     least = _least_angle(t3)
     nrm = _normals(t3).reshape(-1, 3)
     # only triangles flipped now or not clearly with the source faces their corners lie on are tested
-    cos = corner_min(np.einsum("kd,kjd->kj", nrm, gather(source_normals, cf.reshape(-1, 3))))
+    cos = corner_min(dot_as_einsum(nrm[:, None, :], gather(source_normals, cf.reshape(-1, 3))))
     flip = np.zeros(len(nrm), dtype=bool)
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     # not those of candidates that fold the grid on the sphere (scored inf whatever they are)
@@ -332,7 +332,7 @@ def _score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, c
 def corner_cosines(pos, sface, source_normals) -> np.ndarray:
     """Cosines ``(..., 3)`` of the normals of triangles given by their corners' positions
     ``pos (..., 3, 3)`` with the normals of the source faces ``sface (..., 3)`` their corners lie on."""
-    return np.einsum("...d,...jd->...j", _normals(pos), gather(source_normals, sface))
+    return dot_as_einsum(_normals(pos)[..., None, :], gather(source_normals, sface))
 
 
 def _alignment(pos, sface, source_normals) -> np.ndarray:
@@ -356,7 +356,7 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     risk = corner_min(face_cos) < 0
     thin = least < MIN_ANGLE_DEG
     # % of the diagonal
-    sag = pct * corner_min(np.abs(np.einsum("cpjd,cpjd->cpj", (corner_sum(t3) / 3)[:, :, None, :] - gather(plane_points, cf),
+    sag = pct * corner_min(np.abs(dot_as_einsum((corner_sum(t3) / 3)[:, :, None, :] - gather(plane_points, cf),
                                             gather(source_normals, cf))))
     per = lambda x: _per(slot, nv, x)   # noqa: E731
     score = np.where(per(fold) > 0, np.inf, 1e4 * per(risk) + 1e2 * per(thin)
@@ -365,17 +365,11 @@ def _align_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, pl
     return cands, placed, score
 
 
-def _dot_as_einsum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``np.einsum("...d,...d->...", a, b)`` of vectors ``(..., 3)`` (broadcast), the same values: its sums
-    are ``(a0 b0 + a2 b2) + a1 b1`` here, so the crease round's choices stay those it made with it."""
-    return (a[..., 0] * b[..., 0] + a[..., 2] * b[..., 2]) + a[..., 1] * b[..., 1]
-
-
 def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndarray:
     """Cosines ``(..., 3)`` of triangle normals ``nrm (..., 3)`` with their corners' source faces
     ``cface (..., 3)``, a corner on an edge (barycentrics ``cbary (..., 3, 3)``) taking the better of
     the edge's two faces: a point on a crease belongs to both facets."""
-    cos = _dot_as_einsum(nrm[..., None, :], gather(source_normals, cface))
+    cos = dot_as_einsum(nrm[..., None, :], gather(source_normals, cface))
     # (only the corners on an edge, few, found at once: ``slot`` = triangle * 3 + corner, on the edge
     # opposite its barycentric ``k``; ascending, a corner at a vertex twice in a row)
     slot, k = np.divmod(np.flatnonzero(cbary.reshape(-1) <= EDGE_BARY), 3)
@@ -383,7 +377,7 @@ def _corner_cosines_either(nrm, cface, cbary, source_normals, across) -> np.ndar
     keep = other >= 0
     slot, other = slot[keep], other[keep]
     if len(slot):
-        across_cos = _dot_as_einsum(gather(nrm.reshape(-1, 3), slot // 3), gather(source_normals, other))
+        across_cos = dot_as_einsum(gather(nrm.reshape(-1, 3), slot // 3), gather(source_normals, other))
         # (a corner at a vertex is on two edges: the best of both; np.maximum.at did this 1.6 times slower)
         first = np.flatnonzero(np.r_[True, slot[1:] != slot[:-1]])
         flat, at = cos.reshape(-1), slot[first]

@@ -325,6 +325,14 @@ def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
+def dot_as_einsum(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.einsum("...d,...d->...", a, b)`` of vectors ``(..., 3)`` (broadcast), the same values: its sums
+    are ``(a0 b0 + a2 b2) + a1 b1`` here (``"kd,kjd->kj"``, ``"cpjd,cpjd->cpj"``, ``"ved,ved->ve"``, bit for
+    bit), so the choices made on them stay the same; half the time of einsum on arrays of more than two
+    axes (on ``(k, 3)`` rows, the same)."""
+    return (a[..., 0] * b[..., 0] + a[..., 2] * b[..., 2]) + a[..., 1] * b[..., 1]
+
+
 def corner_min(x: np.ndarray) -> np.ndarray:
     """``x.min(axis=-1)`` of ``x (..., 3)``, the same values, without NumPy's slow reduction along an axis
     of three."""
