@@ -478,9 +478,9 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
             tries_envelope = False
     if tries_envelope:
         envelope_share.start()
-    placed, mend, qr = _repair(q, placed, lattice, place, closest, mesh, ~keep, density)
-    if tries_envelope and envelope_share() < share:    # the envelope's lattice is kept
-        placed, mend = tuple(x.copy() for x in placed), None
+    repaired, mend, qr = _repair(q, placed, lattice, place, closest, mesh, ~keep, density)
+    if tries_envelope and envelope_share() < share:    # the envelope's lattice is kept: the map's as placed
+        repaired, mend = tuple(x.copy() for x in placed), None
     misfit = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", hit_sphere @ rot.T, directions[hit]), -1, 1)))
     stats = {"method": f"spherical map ({start}), turned to the stage-1 hits",
              "map": "progressive embedding" if why is not None else "conformal map",
@@ -494,13 +494,12 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
 
     def finish():
         t1 = time.perf_counter()
-        positions, face, bary = placed
+        positions, face, bary = repaired
         if mend is not None:
             arcs = CreaseArcs(s, sm, len(mesh.faces), CREASE_DEG)
-            positions, face, bary = _finishing_rounds(qr, placed, mend, lattice, place, closest, mesh, ~keep, arcs)
+            positions, face, bary = _finishing_rounds(qr, repaired, mend, lattice, place, closest, mesh, ~keep, arcs)
         status = np.full(lattice.n_points, STATUS_REFINED, dtype=np.int8)
-        if keep.any():
-            positions, face, bary = positions.copy(), face.copy(), bary.copy()
+        if keep.any():     # (the arrays are the rounds' own, or copies)
             positions[keep], face[keep], bary[keep] = lattice.positions[keep], lattice.face[keep], lattice.bary[keep]
             status[keep] = lattice.status[keep]
         at = attributes_at(mesh, face, bary, settings.vertex_average)
@@ -509,7 +508,7 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
         stats["time_ms"] += (time.perf_counter() - t1) * 1e3
         return out, stats
 
-    so_far = placed[0].copy()
+    so_far = repaired[0].copy()
     so_far[keep] = lattice.positions[keep]
     return _MapFit(so_far, stats, finish), None
 

@@ -701,7 +701,18 @@ def test_where_the_envelope_covers_more_the_repair_that_ran_beside_it_is_not_use
             assert self.started      # (started before the repair, so that the two run together)
             return self.share
 
+    before = []      # the placement the repair starts from
+
+    def marked(q, placed, *args):     # a repair whose result shows wherever it is used
+        before.append(placed[0].copy())
+        (pos, face, bary), mend, qr = repair(q, placed, *args)
+        return (pos + 1.0, face, bary), mend, qr
+    repair = refine_module._repair
     wins, loses = Envelope(-2.0), Envelope(2.0)
+    with monkeypatch.context() as m:
+        m.setattr(refine_module, "_repair", marked)
+        out_m, _ = refine_module.refine_spherical(mesh, lattice, settings, sm, envelope_share=wins)
+    assert np.array_equal(out_m.positions, before[0])        # the map's lattice as placed, not the repair's
     out_w, stats_w = refine_module.refine_spherical(mesh, lattice, settings, sm, envelope_share=wins)
     out_l, stats_l = refine_module.refine_spherical(mesh, lattice, settings, sm, envelope_share=loses)
     assert wins.started and loses.started
