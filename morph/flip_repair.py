@@ -179,11 +179,12 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     and per candidate ``(c, pairs, 3, ...)`` the corners' positions, source faces and barycentrics; last,
     whether each candidate triangle folds the grid on the sphere ``(c, pairs)`` (a candidate with one
     that does is not placed: it keeps the corner's placement). ``placed``, with
-    ``given``: the given candidates' placements known so far, per lattice point ``(known (n, c - 1),
-    positions, source faces, barycentrics)``, used where known and filled in where placed here (the
-    crease round's snaps come placed from their arcs, :meth:`morph.creases.CreaseArcs.project`: its
-    rounds took 0.83-0.93 of the time they took placing them through the map, Triceratops, spot,
-    LeePerrySmith, Duck, paired in one process)."""
+    ``given``: the given candidates' placements, per lattice point ``(known (n, c - 1), positions, source
+    faces, barycentrics)``, used where ``known``; none of the given candidates is placed through the map,
+    those not known keep the corner's placement (the crease round's snaps come placed from their arcs,
+    :meth:`morph.creases.CreaseArcs.project`: its rounds took 0.83-0.93 of the time they took placing them
+    through the map, Triceratops, spot, LeePerrySmith, Duck, paired in one process; the others are its
+    padding, the corner itself)."""
     spacing = _grid_spacing(verts, q, adj)
     qv = gather(q, verts)
     if given is None:
@@ -226,23 +227,15 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     cpos = np.repeat(gather(pos, verts)[:, None], nc, axis=1)
     cface = np.repeat(sface[verts][:, None], nc, axis=1)
     cbary = np.repeat(gather(sbary, verts)[:, None], nc, axis=1)
-    if placed is not None:     # the given candidates' placements known from an earlier pass
+    if placed is not None:     # the given candidates come placed
         known, kpos, kface, kbary = placed
-        hit = np.zeros_like(go)
-        hit[:, 1:] = go[:, 1:] & known[verts]
-        hr, hc = np.nonzero(hit)
-        cpos[hr, hc], cface[hr, hc], cbary[hr, hc] = (x[verts[hr], hc - 1] for x in (kpos, kface, kbary))
-        # (the others are the crease round's padding, the corner itself where fewer arcs are near: it
-        # keeps its placement, as no move; placing it again took 16-20 calls of the map a fit)
-        go[:, 1:] &= known[verts] & ~hit[:, 1:]
-        go &= ~hit
+        hr, hc = np.nonzero(go[:, 1:] & known[verts])
+        cpos[hr, hc + 1], cface[hr, hc + 1], cbary[hr, hc + 1] = (x[verts[hr], hc] for x in (kpos, kface, kbary))
+        # (the others keep the corner's placement: the crease round's padding, the corner itself where
+        # fewer arcs are near, is no move; placing it again took 16-20 calls of the map a fit)
+        go[:] = False
     if go.any():
         cpos[go], cface[go], cbary[go] = place(cands[go])
-        if placed is not None:
-            gr, gc = np.nonzero(go)
-            for x, y in zip((kpos, kface, kbary), (cpos, cface, cbary)):
-                x[verts[gr], gc - 1] = y[gr, gc]
-            known[verts[gr], gc - 1] = True
     cface, cbary = cface.ravel(), cbary.reshape(-1, 3)
     move = row_norm(cands - qv[:, None, :]) / np.maximum(spacing, 1e-300)[:, None]
     return (cands, (cpos, cface, cbary), move, slot, around,
@@ -563,7 +556,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         snaps = np.zeros((n, CREASE_SNAPS, 3))     # a pass's candidates, projected once for the scorer,
         nearest = np.zeros(n)                      # the angle to the nearest,
         projected_at = np.full((n, 3), np.nan)     # and where: projected again only once a corner moved
-        # and their placements, once placed (the same until the corner is projected again)
+        # and their placements, on their arcs (the same until the corner is projected again)
         snaps_placed = (np.zeros((n, CREASE_SNAPS), dtype=bool), np.zeros((n, CREASE_SNAPS, 3)),
                         np.zeros((n, CREASE_SNAPS), dtype=sface.dtype), np.zeros((n, CREASE_SNAPS, 3)))
         scorer = partial(_crease_score, snaps=snaps, snaps_placed=snaps_placed)
