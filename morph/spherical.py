@@ -372,13 +372,12 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def sphere_flips(s: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Faces of a map on the unit sphere that are folded (wound clockwise seen from outside)."""
-    a, b, c = gather(s, f[:, 0]), gather(s, f[:, 1]), gather(s, f[:, 2])
-    return np.einsum("ij,ij->i", cross(b - a, c - a), a + b + c) <= 0
+    return sphere_flips_of(gather(s, f))
 
 
 def sphere_flips_of(t: np.ndarray) -> np.ndarray:
-    """:func:`sphere_flips` of triangles given by their corners on the sphere ``t (..., 3, 3)``: ``(...)``,
-    the same values (without gathering corners that are already in order)."""
+    """:func:`sphere_flips` of triangles given by their corners on the sphere ``t (..., 3, 3)``: ``(...)``
+    (for triangles whose corners are gathered already)."""
     a, b, c = (t[..., k, :].reshape(-1, 3) for k in range(3))
     return (np.einsum("ij,ij->i", cross(b - a, c - a), a + b + c) <= 0).reshape(t.shape[:-2])
 
