@@ -34,12 +34,12 @@ def _cup(n: int = 48):
     return m
 
 
-def _source(tm) -> SourceMesh:
+def _source(tm, name: str = "cup") -> SourceMesh:
     v = np.asarray(tm.vertices, dtype=np.float64)
     f = np.asarray(tm.faces, dtype=np.int64)
-    return SourceMesh(path="cup", vertices=v, faces=f, normals=np.asarray(tm.vertex_normals), uv=None,
+    return SourceMesh(path=name, vertices=v, faces=f, normals=np.asarray(tm.vertex_normals), uv=None,
                       vertex_colors=None, face_colors=None, face_material=np.zeros(len(f), dtype=np.int64),
-                      materials=(Material("grey", np.full(3, 0.5)),), face_geometry=np.zeros(len(f), dtype=np.int64), geometry_names=("cup",))
+                      materials=(Material("grey", np.full(3, 0.5)),), face_geometry=np.zeros(len(f), dtype=np.int64), geometry_names=(name,))
 
 
 def test_spherical_map_of_a_cup_is_one_to_one_and_reaches_its_floor():
@@ -346,17 +346,15 @@ def test_a_limb_the_conformal_map_squeezes_starts_from_the_progressive_embedding
 def _fish_source() -> SourceMesh:
     """A star-shaped fish: an ellipsoid body (2 x 1.1 x 0.8) with a tail fin and a dorsal fin, both thin
     across (a Gaussian of width about 0.09 in the direction's z), on a 64 x 96 lat-long grid."""
-    from morph.lattice import lattice_faces, unit_points, vertex_normals
+    import trimesh
+
+    from morph.lattice import lattice_faces, unit_points
 
     d = unit_points(64, 96)
     thin = np.exp(-120.0 * d[:, 2] ** 2)
     r = (1 / np.sqrt((d[:, 0] / 1.0) ** 2 + (d[:, 1] / 0.55) ** 2 + (d[:, 2] / 0.4) ** 2)
          + 0.9 * thin * np.clip(-d[:, 0], 0, 1) ** 12 + 0.35 * thin * np.clip(d[:, 1], 0, 1) ** 10)
-    v, f = d * r[:, None], lattice_faces(64, 96)
-    return SourceMesh(path="fish", vertices=v, faces=f, normals=vertex_normals(v, f), uv=None, vertex_colors=None,
-                      face_colors=None, face_material=np.zeros(len(f), dtype=np.int64),
-                      materials=(Material("grey", np.full(3, 0.5)),), face_geometry=np.zeros(len(f), dtype=np.int64),
-                      geometry_names=("fish",))
+    return _source(trimesh.Trimesh(d * r[:, None], lattice_faces(64, 96), process=False), "fish")
 
 
 def test_fins_the_conformal_map_leaves_short_are_reached_from_the_progressive_embedding(monkeypatch):
