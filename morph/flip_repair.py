@@ -456,6 +456,7 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
     adj = ((adj + adj.T) > 0).tocsr()
+    indptr, indices = adj.indptr.tolist(), adj.indices     # (the greedy pick's neighbours, per point)
     moved = np.zeros(n, dtype=bool)
     thin = min_angles(pos, faces) < MIN_ANGLE_DEG
 
@@ -504,17 +505,24 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
                 best = np.argmin(score, axis=1)
                 with np.errstate(invalid="ignore"):     # (inf - inf: every candidate folds; best is 0, no move)
                     gain = score[np.arange(nv), 0] - score[np.arange(nv), best]
-                settled[verts[(best == 0) | (gain < MIN_GAIN)]] = True
-                for i in np.argsort(-np.round(gain, 6), kind="stable"):
-                    v = verts[i]
-                    if best[i] == 0 or gain[i] < MIN_GAIN or blocked[v]:
-                        continue     # only moves that unflip, mend a thin triangle or bring a flipped one nearer
-                    taken[v] = True
+                still = (best == 0) | (gain < MIN_GAIN)
+                settled[verts[still]] = True
+                # only moves that unflip, mend a thin triangle or bring a flipped one nearer, the largest
+                # gain first, none beside one taken (greedy: the loop only picks, the moves are made after)
+                order = np.argsort(-np.round(gain, 6), kind="stable")
+                picked = []
+                for i, v in zip(order[~still[order]].tolist(), verts[order[~still[order]]].tolist()):
+                    if blocked[v]:
+                        continue
+                    picked.append(i)
+                    blocked[indices[indptr[v]:indptr[v + 1]]] = True     # (v itself: the grid has no loops)
                     blocked[v] = True
-                    blocked[adj.indices[adj.indptr[v]:adj.indptr[v + 1]]] = True
-                    q[v] = cands[i, best[i]]
-                    pick = i * nc + best[i]
-                    pos[v], sface[v], sbary[v] = cpos[i, best[i]], cface[pick], cbary[pick]
+                picked = np.asarray(picked, dtype=np.int64)
+                if len(picked):
+                    v, b = verts[picked], best[picked]
+                    taken[v] = True
+                    q[v] = cands[picked, b]
+                    pos[v], sface[v], sbary[v] = cpos[picked, b], cface[picked * nc + b], cbary[picked * nc + b]
             if taken.any():
                 moved[taken] = True
                 settled[taken] = False
