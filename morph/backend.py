@@ -13,7 +13,8 @@ Search order for the library (first match wins):
    (``apt-get install libllvm19``), newest first.
 
 ``MORPH_VARIANT`` selects the Mitsuba variant (default ``llvm_ad_rgb``; ``cuda_ad_rgb`` on a GPU machine,
-which needs no LLVM). ``MORPH_THREADS`` sets Dr.Jit's worker count before the first scene is built.
+which needs no LLVM). ``MORPH_THREADS`` sets Dr.Jit's worker count before the first scene is built, and
+the threads of the closest-point index's large k-d queries (:func:`thread_count`; all cores by default).
 """
 
 from __future__ import annotations
@@ -101,11 +102,21 @@ def load():
         mi.set_variant(variant)
     except Exception as exc:  # Mitsuba raises plain exceptions when a backend cannot start
         raise MorphBackendError(f"Mitsuba variant {variant} cannot start: {exc}") from exc
-    threads = os.environ.get("MORPH_THREADS")
-    if threads:
-        dr.set_thread_count(int(threads))
+    if os.environ.get("MORPH_THREADS"):
+        dr.set_thread_count(thread_count())
     _state.update(mi=mi, dr=dr)
     return mi, dr
+
+
+def thread_count() -> int:
+    """The threads a process may use: ``MORPH_THREADS`` where set, else the machine's cores."""
+    threads = os.environ.get("MORPH_THREADS")
+    if threads:
+        try:
+            return max(1, int(threads))
+        except ValueError:
+            raise MorphBackendError(f"MORPH_THREADS={threads!r}: not a whole number") from None
+    return os.cpu_count() or 1
 
 
 def versions() -> dict:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .backend import thread_count
 from .spherical import face_areas, gather, row_norm
 
 
@@ -98,6 +99,15 @@ SITE_SHARE = 0.04
 GROWTH = 2
 
 
+#: k-d queries of at least this many points run on all the process's threads (:func:`morph.backend.thread_count`;
+#: the same answers): 16k lattice face centres at k = 4 took 22.5 -> 11.6 ms on 2 cores, 4k 5.3 -> 3.3 ms. In
+#: the refinement (median of 3 fits, alternated in one process) the k-d time went LeePerrySmith 316 -> 270
+#: ms, spot 212 -> 184, Duck 143 -> 139 (at 8000 points: 261, 170, 138), a share of the fit within its
+#: noise. Smaller ones stay on one (1k: 1.17 -> 0.99 ms on their own, but the refinement's many small
+#: queries were slower on two: LeePerrySmith's k-d time 254-271 -> 317-325 ms)
+PARALLEL_QUERIES = 2000
+
+
 class ClosestPointIndex:
     """Reusable closest-point structure over one triangle mesh.
 
@@ -162,7 +172,7 @@ class ClosestPointIndex:
         done = 0       # the nearest sites whose triangles are solved (a query asked again: its first ones)
         while len(todo):
             qt = gather(queries, todo)
-            cd, ci = self.tree.query(qt, k=kk)
+            cd, ci = self.tree.query(qt, k=kk, workers=thread_count() if len(qt) >= PARALLEL_QUERIES else 1)
             cd = cd.reshape(len(todo), kk)
             cand = self.owner[ci.reshape(len(todo), kk)]
             d = np.full((len(todo), kk), np.inf)

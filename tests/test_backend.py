@@ -29,3 +29,13 @@ def test_unknown_variant_is_reported(monkeypatch):
     monkeypatch.setenv("MORPH_VARIANT", "no_such_variant")
     with pytest.raises(MorphBackendError, match="MORPH_VARIANT=no_such_variant"):
         backend.load()
+
+
+def test_thread_count_reads_morph_threads(monkeypatch):
+    monkeypatch.setenv("MORPH_THREADS", "3")
+    assert backend.thread_count() == 3
+    monkeypatch.delenv("MORPH_THREADS")
+    assert backend.thread_count() >= 1
+    monkeypatch.setenv("MORPH_THREADS", "many")
+    with pytest.raises(MorphBackendError, match="MORPH_THREADS='many'"):
+        backend.thread_count()

@@ -53,6 +53,22 @@ def test_closest_points_are_exact_on_a_mesh_of_big_and_small_faces():
         assert (near[~inside] > within).all() and (near >= want - 1e-12).all()
 
 
+def test_large_queries_on_several_threads_give_one_threads_answers(monkeypatch):
+    import morph.closest as closest
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    v, f = np.asarray(sphere.vertices, dtype=float), np.asarray(sphere.faces)
+    queries = np.random.default_rng(3).normal(size=(3 * closest.PARALLEL_QUERIES, 3))
+    index = ClosestPointIndex(v, f)
+    monkeypatch.setenv("MORPH_THREADS", "2")
+    many = index.query(queries)
+    monkeypatch.setattr(closest, "PARALLEL_QUERIES", 10 * len(queries))     # (every query on one thread)
+    one = index.query(queries)
+    for a, b in ((many.face, one.face), (many.bary, one.bary), (many.distance, one.distance)):
+        assert np.array_equal(a, b)
+    np.testing.assert_allclose(one.distance[:50], _brute_distance(queries[:50], v, f), rtol=0, atol=1e-12)
+
+
 def test_locate_finds_the_face_that_contains_each_direction():
     sphere = trimesh.creation.icosphere(subdivisions=2)
     s, f = normalise(np.asarray(sphere.vertices, dtype=float)), np.asarray(sphere.faces)
