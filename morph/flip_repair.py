@@ -74,7 +74,12 @@ MIN_ANGLE_DEG = 2.0
 #: a minimum angle below this is degenerate (the report's rule)
 DEGENERATE_DEG = 1e-3
 #: faces whose normal has a cosine below this with a corner's source face get the exact flip test
-#: (the others the nearest sites' triangles only)
+#: (the others the nearest sites' triangles only). That can miss a flip where two sheets of the source
+#: face each other closer than the nearest sites tell apart: LeePerrySmith with its frame turned by half a
+#: degree about y keeps one flipped triangle whose centre is 0.0237% of the diagonal from a sheet facing
+#: away and 0.0241% from the one it lies on (1 of 45 fits of ``bench_refine_spread``); proving every cheap
+#: answer (the 4th site beyond the distance and site radius, else exact) took 50-80 ms per full test of
+#: 16k faces (82-91% unproven at k = 4), so not kept
 SUSPECT_COS = 0.9
 #: a triangle's cosine (its normal against the source's, the smaller of the two tests) below this
 #: counts against a candidate in proportion, so a corner can move a flipped triangle toward unflipping

@@ -562,7 +562,12 @@ ALIGN_PASSES = 4
 #: in the 5th and 1-10% in the 6th. 6 passes: normals Male_Casual 12.06 -> 11.89 (under the 12 of its
 #: tier), the Vase 2.73 -> 2.34, Suzanne 6.50 -> 6.23, Triceratops 6.76 -> 6.57; but the round took 50-90
 #: ms more (median of 3), Duck's refinement 883 -> 1011 ms and Suzanne's 936 -> 1025, past the issue's
-#: 1 s, so not kept. No stop on the count's gain picks Male_Casual out: its 5th pass gains 1.9%, Duck's 5%
+#: 1 s, so not kept. No stop on the count's gain picks Male_Casual out: its 5th pass gains 1.9%, Duck's 5%.
+#: 20 degrees instead of 10 (the smooth models' tessellation edges mostly left out) halves the round on
+#: smooth models (Duck 355 -> 171 ms, spot 316 -> 216, Suzanne 275 -> 196; one run each) at normals Duck
+#: 3.93 -> 4.48, spot 5.67 -> 6.22, LeePerrySmith 6.08 -> 6.47, Suzanne 6.50 -> 6.93, Male_Casual 12.06 ->
+#: 12.05; but a faceted sphere whose edges turn by 12-31 degrees keeps half of them straddled (its test
+#: fails), so not kept; 15 degrees: Duck 283 ms, normals 4.28, Male_Casual 12.00
 CREASE_DEG = 10.0
 CREASE_PASSES = 4
 
