@@ -151,6 +151,16 @@ def test_the_fast_kernels_give_the_slow_ones_answers_bit_for_bit():
     assert np.array_equal(dot3(t, t[:, ::-1]), (t * t[:, ::-1]).sum(axis=-1))
     for x in (faces, faces[:1, :1], faces[:0], rng.integers(-5, 5, size=50), np.array([3, 3, 3])):
         assert np.array_equal(sorted_unique(x), np.unique(x))
+    # folds on the sphere, with tiny, flat and degenerate triangles among them: np.cross and einsum's answers
+    from morph.spherical import sphere_flips_of
+
+    on_sphere = normalise(rng.normal(size=(4, 5000, 3, 3)))
+    on_sphere[1] = normalise(on_sphere[1, :, :1] + 1e-7 * rng.normal(size=(5000, 3, 3)))
+    on_sphere[2, :, 2] = on_sphere[2, :, 1]
+    a, b, c = (on_sphere[..., k, :].reshape(-1, 3) for k in range(3))
+    want = (np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) <= 0).reshape(4, 5000)
+    assert 0.3 < want[0].mean() < 0.7 and want[2].all()
+    assert np.array_equal(sphere_flips_of(on_sphere), want)
     # one candidate face per direction, inside or not (clamped)
     sphere = trimesh.creation.icosphere(subdivisions=2)
     s, f = normalise(np.asarray(sphere.vertices, dtype=float)), np.asarray(sphere.faces)
