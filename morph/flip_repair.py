@@ -176,7 +176,7 @@ def _grid_spacing(verts, q, adj) -> np.ndarray:
 
 
 def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings, directions=None, given=None,
-                placed=None):
+                placed=None, current=True):
     """Candidates ``(v, c, 3)`` on the sphere for the corners ``verts`` (no move, the grid neighbours'
     mean, rings in the tangent plane; or no move and the directions ``given (v, c - 1, 3)``), their
     placement, each corner's move in grid spacings ``(v, c)``, and their incident triangles with the
@@ -189,7 +189,8 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     those not known keep the corner's placement (the crease round's snaps come placed from their arcs,
     :meth:`morph.creases.CreaseArcs.project`: its rounds took 0.83-0.93 of the time they took placing them
     through the map, Triceratops, spot, LeePerrySmith, Duck, paired in one process; the others are its
-    padding, the corner itself)."""
+    padding, the corner itself). ``current=False`` (with ``given``): the given candidates only, without the
+    corner where it is (the caller has its triangles' figures)."""
     spacing = _grid_spacing(verts, q, adj)
     qv = gather(q, verts)
     if given is None:
@@ -207,7 +208,7 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
                 cands.append(qv + (r * spacing)[:, None] * (np.cos(a) * t1 + np.sin(a) * t2))
         cands = np.stack(cands, axis=1)                                  # (v, c, 3)
     else:
-        cands = np.concatenate([qv[:, None], given], axis=1)
+        cands = np.concatenate([qv[:, None], given], axis=1) if current else given.copy()
     cands /= row_norm(cands)[..., None]
     nv, nc = cands.shape[:2]
     # every (corner, incident triangle) pair, with the corner moved to each candidate
@@ -228,14 +229,15 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     # only the candidates that move and fold no triangle on the sphere are placed (the others keep the
     # corner's placement: no move, or a candidate that scores inf whatever it is)
     go = ~(_per(slot, nv, fold) > 0)
-    go[:, 0] = False
+    first = 1 if current else 0         # (the first candidate that can move)
+    go[:, :first] = False
     cpos = np.repeat(gather(pos, verts)[:, None], nc, axis=1)
     cface = np.repeat(sface[verts][:, None], nc, axis=1)
     cbary = np.repeat(gather(sbary, verts)[:, None], nc, axis=1)
     if placed is not None:     # the given candidates come placed
         known, kpos, kface, kbary = placed
-        hr, hc = np.nonzero(go[:, 1:] & known[verts])
-        cpos[hr, hc + 1], cface[hr, hc + 1], cbary[hr, hc + 1] = (x[verts[hr], hc] for x in (kpos, kface, kbary))
+        hr, hc = np.nonzero(go[:, first:] & known[verts])
+        cpos[hr, hc + first], cface[hr, hc + first], cbary[hr, hc + first] = (x[verts[hr], hc] for x in (kpos, kface, kbary))
         # (the others keep the corner's placement: the crease round's padding, the corner itself where
         # fewer arcs are near, is no move; placing it again took 16-20 calls of the map a fit)
         go[:] = False
@@ -391,13 +393,17 @@ def _crease_deviation(cos: np.ndarray) -> np.ndarray:
 
 
 def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, place, closest, normals, rings,
-                  snaps=None, snaps_placed=None):
+                  snaps=None, snaps_placed=None, now=None):
     """Like :func:`_align_score`, for the crease round (module doc): the candidates are ``snaps[verts]``,
     the nearest points of the crease arcs around each corner (:meth:`morph.creases.CreaseArcs.project`),
-    within ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`."""
+    within ``CREASE_REACH`` grid spacings; the score, the triangles' :func:`_crease_deviation`. ``now``:
+    per lattice face, whether it risks a flip, is thin and minus its deviation, as the corners are (kept up to
+    date by the round, where the grid has no fold on the sphere): the score of no move is summed from
+    them instead of worked out again, the same values (a third of the triangles scored)."""
     source_normals, _, _, across = normals[:4]
-    cands, placed, move, slot, _, t3, cf, cb, fold = _candidates(
-        verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps[verts], placed=snaps_placed)
+    cands, placed, move, slot, around, t3, cf, cb, fold = _candidates(
+        verts, q, pos, sface, sbary, faces, incidence, adj, place, (), given=snaps[verts], placed=snaps_placed,
+        current=now is None)
     nv, nc = move.shape
     least = _least_angle(t3)
     best = _corner_cosines_either(_normals(t3), cf, cb, source_normals, across)
@@ -407,7 +413,23 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
     far = move > CREASE_REACH
     score = np.where((per(fold) > 0) | far, np.inf, 1e4 * per(risk) + 1e2 * per(thin)
                      + np.round(CREASE_WEIGHT * per(_crease_deviation(best)) + move, 6))
-    return cands, placed, score
+    if now is None:
+        return cands, placed, score
+    # no move: its triangles as they are (no fold, no move), summed in the same order as :func:`_per`
+    risk_now, thin_now, aligned_now = now
+
+    def per_now(x):
+        return np.bincount(slot, weights=np.asarray(x, dtype=np.float64), minlength=nv)
+    stay = (1e4 * per_now(risk_now[around]) + 1e2 * per_now(thin_now[around])
+            + np.round(CREASE_WEIGHT * per_now(-aligned_now[around]) + 0.0, 6))
+    cpos, cface, cbary = placed
+    cface, cbary = cface.reshape(nv, nc), cbary.reshape(nv, nc, 3)
+    qv = gather(q, verts)
+    return (np.concatenate([(qv / row_norm(qv)[:, None])[:, None], cands], axis=1),     # (as _candidates has it)
+            (np.concatenate([gather(pos, verts)[:, None], cpos], axis=1),
+             np.concatenate([sface[verts][:, None], cface], axis=1).ravel(),
+             np.concatenate([gather(sbary, verts)[:, None], cbary], axis=1).reshape(-1, 3)),
+            np.concatenate([stay[:, None], score], axis=1))
 
 
 def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest, mesh, movable: np.ndarray,
@@ -464,13 +486,16 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
     indptr, indices = adj.indptr.tolist(), adj.indices     # (the greedy pick's neighbours, per point)
     moved = np.zeros(n, dtype=bool)
     thin = min_angles(pos, faces) < MIN_ANGLE_DEG
+    risky = np.zeros(len(faces), dtype=bool)
 
     def alignment(which):
         """The alignment round's figure of the faces ``which``: :func:`_alignment`, or in the crease
         round minus :func:`_crease_deviation` (so that both read "below the limit is bad")."""
         t = faces[which]
         if crease:
-            return -_crease_deviation(_corner_cosines_either(_normals(pos[t]), sface[t], sbary[t], source_normals, across))
+            cos = _corner_cosines_either(_normals(pos[t]), sface[t], sbary[t], source_normals, across)
+            risky[which] = corner_min(cos) < 0      # (the crease scorer's risk of a flip, as the faces are)
+            return -_crease_deviation(cos)
         return _alignment(pos[t], sface[t], source_normals)
 
     def refresh(near, flips):
@@ -572,7 +597,10 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         # and their placements, on their arcs (the same until the corner is projected again)
         snaps_placed = (np.zeros((n, CREASE_SNAPS), dtype=bool), np.zeros((n, CREASE_SNAPS, 3)),
                         np.zeros((n, CREASE_SNAPS), dtype=sface.dtype), np.zeros((n, CREASE_SNAPS, 3)))
-        scorer = partial(_crease_score, snaps=snaps, snaps_placed=snaps_placed)
+        # (no move scored from the faces' figures as they are, where the grid has no fold on the sphere:
+        # then none of the round's moves folds it, and no move folds nothing)
+        now = None if sphere_flips(q, faces).any() else (risky, thin, aligned)
+        scorer = partial(_crease_score, snaps=snaps, snaps_placed=snaps_placed, now=now)
 
         def within(verts):     # a crease arc within reach (the move's own measure, :func:`_candidates`)
             again = verts[~(projected_at[verts] == q[verts]).all(axis=1)]

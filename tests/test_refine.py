@@ -314,6 +314,32 @@ def test_lattice_points_go_onto_the_creases_of_a_faceted_model(shape, monkeypatc
     assert d.max() < 1e-9 * src.diagonal
 
 
+def test_the_crease_rounds_no_move_scores_from_the_kept_figures_are_those_worked_out_again(monkeypatch):
+    """The crease round sums the score of leaving a corner where it is from the figures it keeps per
+    lattice face (``now``) instead of scoring its triangles again: on every chunk of a gem's round, the
+    same candidates, placements and scores, bit for bit, as the scorer that works them all out."""
+    import trimesh
+
+    import morph.flip_repair as flip_repair
+
+    tm = trimesh.creation.icosphere(subdivisions=1).apply_scale((1.0, 0.75, 0.55))
+    tm.merge_vertices()
+    scorer, chunks = flip_repair._crease_score, []
+
+    def both(*args, now=None, **kw):
+        kept = scorer(*args, now=now, **kw)
+        if now is not None:
+            again = scorer(*args, now=None, **kw)
+            assert np.array_equal(kept[0], again[0]) and np.array_equal(kept[2], again[2])
+            assert all(np.array_equal(a, b) for a, b in zip(kept[1], again[1]))
+            chunks.append(len(kept[2]))
+        return kept
+    monkeypatch.setattr(flip_repair, "_crease_score", both)
+    res = fit(_source(tm, "gem"), FitSettings(refine=True))
+    assert res.stats.refine["flip_repair"]["creases"]["moved"] > 100
+    assert len(chunks) >= 4 and sum(chunks) > 1000
+
+
 def _capsule_source(height: float, radius: float) -> SourceMesh:
     import trimesh
 
