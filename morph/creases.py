@@ -60,21 +60,28 @@ class CreaseArcs:
         ok = self.crease[fk] & ok_face[:, :, None]
         lo, hi = np.minimum(a, b).reshape(len(q), -1), np.maximum(a, b).reshape(len(q), -1)   # the same way round
         ok = ok.reshape(len(q), -1)
-        pa, pb = gather(self.s, lo), gather(self.s, hi)                    # (v, 12, 3)
-        qq = np.broadcast_to(q[:, None, :], pa.shape)
+        # the nearest point of each crease arc (only those: a third to a half of the 12 on the repository's
+        # meshes; the others stay at an infinite angle, the corner itself, where the original worked
+        # them out too, with the same values on the arcs, bit for bit)
+        rows, cols = np.nonzero(ok)
+        pa, pb = gather(self.s, lo[rows, cols]), gather(self.s, hi[rows, cols])     # (arcs, 3)
+        qq = gather(q, rows)
         nrm = cross(pa, pb)
         nrm = nrm / np.maximum(row_norm(nrm), 1e-300)[..., None]
-        p = qq - dot_as_einsum(qq, nrm)[..., None] * nrm
-        p = p / np.maximum(row_norm(p), 1e-300)[..., None]
+        pk = qq - dot_as_einsum(qq, nrm)[..., None] * nrm
+        pk = pk / np.maximum(row_norm(pk), 1e-300)[..., None]
         # beyond an end of the arc: that end (the source's corner)
-        inside = (dot_as_einsum(cross(pa, p), nrm) >= 0) & (dot_as_einsum(cross(p, pb), nrm) >= 0)
+        inside = (dot_as_einsum(cross(pa, pk), nrm) >= 0) & (dot_as_einsum(cross(pk, pb), nrm) >= 0)
         end = np.where((dot_as_einsum(qq, pa) >= dot_as_einsum(qq, pb))[..., None], pa, pb)
-        p = np.where(inside[..., None], p, end)
-        ang = np.arccos(np.clip(dot_as_einsum(qq, p), -1, 1))
-        ang = np.where(ok, ang, np.inf)
+        pk = np.where(inside[..., None], pk, end)
         # the edge's split (0 at the ``lo`` end) and the face it is an edge of
-        sin_a, sin_b = row_norm(cross(pa, p)), row_norm(cross(p, pb))
-        t = np.where(inside, sin_a / np.maximum(sin_a + sin_b, 1e-300), (p == pb).all(axis=2).astype(np.float64))
+        sin_a, sin_b = row_norm(cross(pa, pk)), row_norm(cross(pk, pb))
+        ang = np.full(ok.shape, np.inf)
+        ang[rows, cols] = np.arccos(np.clip(dot_as_einsum(qq, pk), -1, 1))
+        p = np.repeat(q[:, None, :], ok.shape[1], axis=1)                 # (v, 12, 3)
+        p[rows, cols] = pk
+        t = np.zeros(ok.shape)
+        t[rows, cols] = np.where(inside, sin_a / np.maximum(sin_a + sin_b, 1e-300), (pk == pb).all(axis=1).astype(np.float64))
         edge_face = np.repeat(fk, 3, axis=1)                                # (v, 12)
         first = np.argsort(ang, axis=1, kind="stable")
         p = np.take_along_axis(p, first[..., None], axis=1)
