@@ -108,6 +108,11 @@ GROWTH = 2
 PARALLEL_QUERIES = 2000
 
 
+#: sites taken at once by :meth:`ClosestPointIndex.distance_within` (a coverage check's far samples on
+#: spot's layouts: 82 in the ball at the median, more than 128 for 27 of 117 and than 256 for 6)
+BALL_SITES = 256
+
+
 class ClosestPointIndex:
     """Reusable closest-point structure over one triangle mesh.
 
@@ -220,6 +225,39 @@ class ClosestPointIndex:
                                      np.minimum(dist[todo], within + self.margin)) + self.radius]
             done, kk = kk, min(n_sites, kk * GROWTH)
         return Closest(point, face, bary, dist)
+
+    def distance_within(self, queries: np.ndarray, within: float, k: int = BALL_SITES) -> np.ndarray:
+        """Distances ``(q,)`` of ``queries`` from the mesh, exact where at most ``within`` and more than
+        ``within`` (the best found, or inf) elsewhere: the answers of ``query(..., within=within)`` to the
+        question whether a point lies within that distance. The only triangles that can are those with a
+        site within ``within`` plus the largest site radius: up to ``k`` sites in that ball are taken at
+        once from the k-d tree (instead of the nearest 16, 32, 64, ... until the proof holds: a coverage
+        check's far samples, whose proof needs the sites of the largest triangles' reach), each triangle
+        solved where its site, less its own site radius, is within ``within``; the queries with more than
+        ``k`` sites in the ball get :meth:`query`."""
+        queries = np.asarray(queries, dtype=np.float64)
+        out = np.full(len(queries), np.inf)
+        if not len(queries):
+            return out
+        reach = within + self.radius + self.margin
+        kk = min(k, len(self.owner))
+        cd, ci = self.tree.query(queries, k=kk, distance_upper_bound=reach,
+                                 workers=thread_count() if len(queries) >= PARALLEL_QUERIES else 1)
+        cd, ci = cd.reshape(len(queries), kk), ci.reshape(len(queries), kk)
+        full = np.isfinite(cd[:, -1]) & (kk < len(self.owner))     # (more sites in the ball than taken)
+        found = np.isfinite(cd) & ~full[:, None]
+        cand = self.owner[np.where(found, ci, 0)]
+        need = found & (cd - self.site_radius[cand] <= within + self.margin)
+        r, c = np.nonzero(need)
+        if len(r):
+            _, first = np.unique(r * len(self.faces) + cand[r, c], return_index=True)
+            r, c = r[first], c[first]
+            t = np.take(self.tri, cand[r, c], axis=0)
+            pt, _ = point_triangle(queries[r], t[:, 0], t[:, 1], t[:, 2])
+            np.minimum.at(out, r, row_norm(pt - queries[r]))
+        if full.any():
+            out[full] = self.query(queries[full], within=within).distance
+        return out
 
 
 def closest_points(queries, vertices, faces) -> Closest:

@@ -138,7 +138,7 @@ def _sample_distances(mesh, lattice: Lattice, share: float, samples: int, faces,
     d = index.query(pts, k=8, exact=False).distance
     far = np.flatnonzero(d > thr)
     if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the bound will do
-        d[far] = index.query(pts[far], within=None if far_exact else thr).distance
+        d[far] = index.query(pts[far]).distance if far_exact else index.distance_within(pts[far], thr)
     return d, diagonal
 
 

@@ -51,6 +51,11 @@ def test_closest_points_are_exact_on_a_mesh_of_big_and_small_faces():
         assert 0 < inside.sum() < len(want)
         np.testing.assert_allclose(near[inside], want[inside], rtol=0, atol=1e-12)
         assert (near[~inside] > within).all() and (near >= want - 1e-12).all()
+        # the same answers from the ball of sites (and where it holds more than k sites, from query)
+        for k in (256, 8):
+            ball = coarse.distance_within(queries, within, k=k)
+            np.testing.assert_array_equal(ball[inside], near[inside])
+            assert (ball[~inside] > within).all()
 
 
 def test_large_queries_on_several_threads_give_one_threads_answers(monkeypatch):
