@@ -194,7 +194,8 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     spacing = _grid_spacing(verts, q, adj)
     qv = gather(q, verts)
     if given is None:
-        nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.asarray(adj[verts].sum(axis=1)), 1)
+        # (the rows sliced once; the neighbour counts from the row pointers: the same sums and counts)
+        nb_mean = np.asarray(adj[verts] @ q) / np.maximum(np.diff(adj.indptr)[verts], 1)[:, None]
         # the tangent frame from the grid (toward the first neighbour): turns with the source
         first = gather(q, adj.indices[adj.indptr[verts]]) - qv
         t1 = first - np.einsum("ij,ij->i", first, qv)[:, None] * qv
