@@ -41,20 +41,25 @@ HARD_LIMITS = {"chamfer": 0.3, "hausdorff": 5.0, "fscore": 0.90, "normals": 12.0
 def reference_ms(repeat: int = 5) -> float:
     """The fastest of ``repeat`` runs of a fixed workload of the refinement's kind, in ms: the exact
     closest points of 20k points near a 64x128 lat-long sphere (16k triangles) on its closest-point index,
-    and the index built. It reads the host's speed, not the refinement's."""
+    and the index built, on one thread (as in session 21, before the large k-d queries went on all
+    threads: ``morph.closest.PARALLEL_QUERIES``). It reads the host's speed, not the refinement's."""
     import time
 
-    from morph.closest import ClosestPointIndex
+    import morph.closest as closest
     from morph.lattice import lattice_faces, unit_points
 
     v, f = unit_points(64, 128), lattice_faces(64, 128)
     pts = np.random.default_rng(0).normal(size=(20000, 3))
     pts *= (1 + 0.01 * np.random.default_rng(1).normal(size=(20000, 1))) / np.linalg.norm(pts, axis=1, keepdims=True)
     best = np.inf
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        ClosestPointIndex(v, f).query(pts)
-        best = min(best, time.perf_counter() - t0)
+    parallel, closest.PARALLEL_QUERIES = closest.PARALLEL_QUERIES, len(pts) + 1
+    try:
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            closest.ClosestPointIndex(v, f).query(pts)
+            best = min(best, time.perf_counter() - t0)
+    finally:
+        closest.PARALLEL_QUERIES = parallel
     return best * 1e3
 
 
