@@ -60,9 +60,9 @@ class CreaseArcs:
         ok = self.crease[fk] & ok_face[:, :, None]
         lo, hi = np.minimum(a, b).reshape(len(q), -1), np.maximum(a, b).reshape(len(q), -1)   # the same way round
         ok = ok.reshape(len(q), -1)
-        # the nearest point of each crease arc (only those: a third to a half of the 12 on the repository's
-        # meshes; the others stay at an infinite angle, the corner itself, where the original worked
-        # them out too, with the same values on the arcs, bit for bit)
+        # the nearest point of each crease arc, worked out on those only (a third to a half of the 12 on the
+        # repository's meshes); the others stay at an infinite angle, with the corner itself as their point,
+        # so the order, the duplicates dropped and the points kept are those of working out all 12
         rows, cols = np.nonzero(ok)
         pa, pb = gather(self.s, lo[rows, cols]), gather(self.s, hi[rows, cols])     # (arcs, 3)
         qq = gather(q, rows)

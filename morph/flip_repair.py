@@ -230,15 +230,15 @@ def _candidates(verts, q, pos, sface, sbary, faces, incidence, adj, place, rings
     # only the candidates that move and fold no triangle on the sphere are placed (the others keep the
     # corner's placement: no move, or a candidate that scores inf whatever it is)
     go = ~(_per(slot, nv, fold) > 0)
-    first = 1 if current else 0         # (the first candidate that can move)
-    go[:, :first] = False
+    from_c = 1 if current else 0         # (the first candidate that can move)
+    go[:, :from_c] = False
     cpos = np.repeat(gather(pos, verts)[:, None], nc, axis=1)
     cface = np.repeat(sface[verts][:, None], nc, axis=1)
     cbary = np.repeat(gather(sbary, verts)[:, None], nc, axis=1)
     if placed is not None:     # the given candidates come placed
         known, kpos, kface, kbary = placed
-        hr, hc = np.nonzero(go[:, first:] & known[verts])
-        cpos[hr, hc + first], cface[hr, hc + first], cbary[hr, hc + first] = (x[verts[hr], hc] for x in (kpos, kface, kbary))
+        hr, hc = np.nonzero(go[:, from_c:] & known[verts])
+        cpos[hr, hc + from_c], cface[hr, hc + from_c], cbary[hr, hc + from_c] = (x[verts[hr], hc] for x in (kpos, kface, kbary))
         # (the others keep the corner's placement: the crease round's padding, the corner itself where
         # fewer arcs are near, is no move; placing it again took 16-20 calls of the map a fit)
         go[:] = False
@@ -598,8 +598,8 @@ def repair_flips(q: np.ndarray, placed: tuple, faces: np.ndarray, place, closest
         # and their placements, on their arcs (the same until the corner is projected again)
         snaps_placed = (np.zeros((n, CREASE_SNAPS), dtype=bool), np.zeros((n, CREASE_SNAPS, 3)),
                         np.zeros((n, CREASE_SNAPS), dtype=sface.dtype), np.zeros((n, CREASE_SNAPS, 3)))
-        # (no move scored from the faces' figures as they are, where the grid has no fold on the sphere:
-        # then none of the round's moves folds it, and no move folds nothing)
+        # (staying put scored from the faces' figures as they are, where the grid has no fold on the
+        # sphere: no move of the round folds it then, and staying put folds nothing)
         now = None if sphere_flips(q, faces).any() else (risky, thin, aligned)
         scorer = partial(_crease_score, snaps=snaps, snaps_placed=snaps_placed, now=now)
 
