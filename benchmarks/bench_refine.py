@@ -41,8 +41,9 @@ HARD_LIMITS = {"chamfer": 0.3, "hausdorff": 5.0, "fscore": 0.90, "normals": 12.0
 def reference_ms(repeat: int = 5) -> float:
     """The fastest of ``repeat`` runs of a fixed workload of the refinement's kind, in ms: the exact
     closest points of 20k points near a 64x128 lat-long sphere (16k triangles) on its closest-point index,
-    and the index built, on one thread (as in session 21, before the large k-d queries went on all
-    threads: ``morph.closest.PARALLEL_QUERIES``). It reads the host's speed, not the refinement's."""
+    and the index built, on one thread (``morph.closest.PARALLEL_QUERIES`` raised past its size, so that
+    how many threads the refinement's queries use does not change it). It reads the host's speed, not
+    the refinement's."""
     import time
 
     import morph.closest as closest

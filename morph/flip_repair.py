@@ -416,13 +416,12 @@ def _crease_score(verts, q, pos, sface, sbary, flipped, faces, incidence, adj, p
                      + np.round(CREASE_WEIGHT * per(_crease_deviation(best)) + move, 6))
     if now is None:
         return cands, placed, score
-    # no move: its triangles as they are (no fold, no move), summed in the same order as :func:`_per`
+    # no move: its triangles as they are (no fold, no move), summed by :func:`_per` as one candidate
     risk_now, thin_now, aligned_now = now
 
     def per_now(x):
-        return np.bincount(slot, weights=np.asarray(x, dtype=np.float64), minlength=nv)
-    stay = (1e4 * per_now(risk_now[around]) + 1e2 * per_now(thin_now[around])
-            + np.round(CREASE_WEIGHT * per_now(-aligned_now[around]) + 0.0, 6))
+        return _per(slot, nv, x[around][None])[:, 0]
+    stay = 1e4 * per_now(risk_now) + 1e2 * per_now(thin_now) + np.round(CREASE_WEIGHT * per_now(-aligned_now) + 0.0, 6)
     cpos, cface, cbary = placed
     cface, cbary = cface.reshape(nv, nc), cbary.reshape(nv, nc, 3)
     qv = gather(q, verts)

@@ -595,15 +595,15 @@ def _finishing_rounds(qr, placed, mend: dict, lattice: Lattice, place, closest, 
     where ``creases``, the map's :class:`morph.creases.CreaseArcs`, has any). Returns the placement;
     ``mend`` gains ``"align"`` and ``"creases"``: the rounds' stats and times, and ``"sphere_folds"``:
     lattice faces folded on the sphere (0)."""
-    faces = lattice.faces
+    faces, diagonal = lattice.faces, frame_diagonal(mesh, lattice)
     t0 = time.perf_counter()
     out, mend["align"] = repair_flips(qr, placed, faces, place, closest, mesh, movable, passes=ALIGN_PASSES, align=True,
-                                      diagonal=frame_diagonal(mesh, lattice))
+                                      diagonal=diagonal)
     mend["align"]["time_ms"] = (time.perf_counter() - t0) * 1e3
     if creases is not None and creases.count:
         t0 = time.perf_counter()
         out, mend["creases"] = repair_flips(qr, out, faces, place, closest, mesh, movable, passes=CREASE_PASSES,
-                                            diagonal=frame_diagonal(mesh, lattice), creases=creases)
+                                            diagonal=diagonal, creases=creases)
         mend["creases"]["time_ms"] = (time.perf_counter() - t0) * 1e3
     # (the grid must not fold on the sphere: every round keeps it so)
     mend["sphere_folds"] = int(spherical.sphere_flips(qr, faces).sum())
