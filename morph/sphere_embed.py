@@ -62,71 +62,90 @@ def _tetrahedron(f4: np.ndarray, ids: np.ndarray) -> np.ndarray:
 def _simplify(f: np.ndarray, v: np.ndarray):
     """Half-edge collapses down to 4 vertices: ``(rounds, cur, alive_face, vfaces)``, where each round
     is a list of ``(removed, kept, faces whose corner was renamed, faces removed)``, ``cur`` the faces
-    with their corners renamed, ``alive_face`` the faces left and ``vfaces`` each vertex's faces left."""
+    with their corners renamed, ``alive_face`` the faces left and ``vfaces`` each vertex's faces left.
+
+    A round walks the edges shortest first and collapses each that is legal and touches no vertex an
+    earlier collapse of the round touched (its two ends and their neighbours). An edge whose ends are
+    untouched has the neighbours and faces it had when the round began (a collapse changes only its own
+    vertices' and their neighbours'), so legality is worked out for all edges at once from the round's
+    start (the link condition's two common neighbours by a sparse product) and only the walk itself is
+    a loop (blub's 7106 vertices: 400 -> 200 ms against sets updated collapse by collapse)."""
+    from scipy.sparse import csr_matrix
+
     n = len(v)
     cur = f.copy()
     alive_face = np.ones(len(f), dtype=bool)
-    vfaces = [set() for _ in range(n)]
-    for k, face in enumerate(f):
-        for a in face:
-            vfaces[a].add(k)
-    nbr = [set() for _ in range(n)]
-    for a, b in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).tolist():
-        nbr[a].add(b)
-        nbr[b].add(a)
     alive = n
     rounds = []
     while alive > 4:
-        fa = cur[alive_face]
-        e = np.concatenate([fa[:, [0, 1]], fa[:, [1, 2]], fa[:, [2, 0]]])
-        # (the distinct edges in the order of ``np.unique(..., axis=0)``, by one key each: faster)
-        key = sorted_unique(np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1]))
-        e = np.stack([key // n, key % n], axis=1)
+        live = np.flatnonzero(alive_face)
+        fa = cur[live]
+        fe = np.concatenate([fa[:, [0, 1]], fa[:, [1, 2]], fa[:, [2, 0]]])
+        keys = np.sort(np.minimum(fe[:, 0], fe[:, 1]) * n + np.maximum(fe[:, 0], fe[:, 1]))
+        first = np.empty(len(keys), dtype=bool)
+        first[0] = True
+        np.not_equal(keys[1:], keys[:-1], out=first[1:])
+        key = keys[first]                     # the distinct edges, as ``np.unique(..., axis=0)`` orders them
+        faces_on = np.diff(np.append(np.flatnonzero(first), len(keys)))
+        a, b = key // n, key % n
         # shortest first; lengths equal to 1e-6 (the many equal edges of a symmetric low-poly model) in
         # the order of their vertices, so that a copy whose lengths differ in the last bits (turned, or
         # on the fit's grid, :mod:`morph.fit_frame`, which rounds to 1e-9) collapses the same edges
-        length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
-        order = np.lexsort((e[:, 1], e[:, 0], np.round(length / max(length.max(), 1e-300) * 1e6)))
-        touched = [False] * n
-        done = []
-        for a, b in e[order].tolist():
+        length = np.linalg.norm(v[a] - v[b], axis=1)
+        order = np.lexsort((b, a, np.round(length / max(length.max(), 1e-300) * 1e6)))
+        adj = csr_matrix((np.ones(2 * len(key)), (np.concatenate([a, b]), np.concatenate([b, a]))), shape=(n, n))
+        degree = np.diff(adj.indptr)
+        both = (adj @ adj).multiply(adj).tocsr()          # per edge, the neighbours its two ends share
+        both.sort_indices()
+        both_key = np.repeat(np.arange(n), np.diff(both.indptr)) * n + both.indices
+        at = np.minimum(np.searchsorted(both_key, key), max(len(both_key) - 1, 0))
+        common = np.where(both_key[at] == key, both.data[at], 0) if len(both_key) else np.zeros(len(key))
+        # remove the vertex of lower degree into the other (keeps the stars rounder)
+        low = degree[a] <= degree[b]
+        rm, keep = np.where(low, a, b), np.where(low, b, a)
+        after = degree[keep] + degree[rm] - 4              # the kept vertex's degree after the collapse
+        legal = (common == 2) & (degree[rm] >= 3) & (after >= 3) & (faces_on == 2)
+        walk = order[legal[order]]
+        touched = bytearray(n)
+        ptr, nbr = adj.indptr.tolist(), adj.indices.tolist()
+        chosen = []
+        for k, x, y, tetra in zip(walk.tolist(), a[walk].tolist(), b[walk].tolist(), (after[walk] == 3).tolist()):
             if alive <= 4:
                 break
-            if touched[a] or touched[b]:
+            if touched[x] or touched[y] or (alive == 5 and not tetra):
                 continue
-            # remove the vertex of lower degree into the other (keeps the stars rounder)
-            rm, keep = (a, b) if len(nbr[a]) <= len(nbr[b]) else (b, a)
-            common = nbr[rm] & nbr[keep]
-            if len(common) != 2 or len(nbr[rm]) < 3 or len(nbr[keep]) + len(nbr[rm]) - 4 < 3:
-                continue
-            if alive == 5 and len(nbr[keep]) + len(nbr[rm]) - 4 != 3:
-                continue
-            shared = vfaces[rm] & vfaces[keep]
-            if len(shared) != 2:
-                continue
-            renamed = sorted(vfaces[rm] - shared)
-            for k in renamed:
-                cur[k][cur[k] == rm] = keep
-                vfaces[keep].add(k)
-            for k in shared:
-                alive_face[k] = False
-                for c in cur[k]:
-                    vfaces[c].discard(k)
-            vfaces[rm] = set()
-            for x in nbr[rm]:
-                nbr[x].discard(rm)
-                if x != keep:
-                    nbr[x].add(keep)
-                    nbr[keep].add(x)
-            nbr[rm] = set()
-            touched[rm] = touched[keep] = True
-            for x in nbr[keep]:
-                touched[x] = True
-            done.append((int(rm), int(keep), np.array(renamed, dtype=np.int64), np.array(sorted(shared), dtype=np.int64)))
+            for z in nbr[ptr[x]:ptr[x + 1]]:
+                touched[z] = 1
+            for z in nbr[ptr[y]:ptr[y + 1]]:
+                touched[z] = 1
+            chosen.append(k)
             alive -= 1
-        if not done:
+        if not chosen:
             raise ValueError("no legal edge collapse left")
-        rounds.append(done)
+        rm, keep = rm[chosen], keep[chosen]
+        which = np.full(n, -1)
+        which[rm] = np.arange(len(chosen))
+        w = which[fa]
+        on = (w >= 0).any(axis=1)                          # a face holds at most one removed vertex
+        owner, face = w[on].max(axis=1), live[on]
+        shared = (fa[on] == keep[owner][:, None]).any(axis=1)
+        alive_face[face[shared]] = False
+        renamed, by = face[~shared], owner[~shared]
+        corners = cur[renamed]
+        hit = corners == rm[by][:, None]
+        corners[hit] = keep[by][np.nonzero(hit)[0]]
+        cur[renamed] = corners
+        per = []
+        for sel in (~shared, shared):
+            o = np.lexsort((face[sel], owner[sel]))
+            ids = face[sel][o].astype(np.int64)
+            cut = np.searchsorted(owner[sel][o], np.arange(len(chosen) + 1)).tolist()
+            per.append([ids[cut[k]:cut[k + 1]] for k in range(len(chosen))])
+        rounds.append(list(zip(rm.tolist(), keep.tolist(), per[0], per[1])))
+    vfaces = [set() for _ in range(n)]
+    for k in np.flatnonzero(alive_face).tolist():
+        for c in cur[k].tolist():
+            vfaces[c].add(k)
     return rounds, cur, alive_face, vfaces
 
 

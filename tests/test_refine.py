@@ -436,6 +436,89 @@ def test_the_splits_of_one_level_are_independent():
             assert not np.isin(np.setdiff1d(removed, [rm]), star).any()
 
 
+def _collapses_one_by_one(f, v):
+    """The embedding's simplification written out collapse by collapse, with each vertex's neighbours and
+    faces kept in sets and updated after every collapse: the reference that ``_simplify``, which works
+    out a round's legal edges at once, must match."""
+    n = len(v)
+    cur, alive_face = f.copy(), np.ones(len(f), dtype=bool)
+    vfaces, nbr = [set() for _ in range(n)], [set() for _ in range(n)]
+    for k, face in enumerate(f):
+        for x in face:
+            vfaces[x].add(k)
+    for x, y in np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).tolist():
+        nbr[x].add(y)
+        nbr[y].add(x)
+    alive, rounds = n, []
+    while alive > 4:
+        e = np.unique(np.sort(np.concatenate([cur[alive_face][:, [0, 1]], cur[alive_face][:, [1, 2]],
+                                              cur[alive_face][:, [2, 0]]]), axis=1), axis=0)
+        length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+        order = np.lexsort((e[:, 1], e[:, 0], np.round(length / length.max() * 1e6)))
+        touched, done = [False] * n, []
+        for x, y in e[order].tolist():
+            if alive <= 4:
+                break
+            if touched[x] or touched[y]:
+                continue
+            rm, keep = (x, y) if len(nbr[x]) <= len(nbr[y]) else (y, x)
+            after = len(nbr[keep]) + len(nbr[rm]) - 4
+            if len(nbr[rm] & nbr[keep]) != 2 or len(nbr[rm]) < 3 or after < 3 or (alive == 5 and after != 3):
+                continue
+            shared = vfaces[rm] & vfaces[keep]
+            if len(shared) != 2:
+                continue
+            renamed = sorted(vfaces[rm] - shared)
+            for k in renamed:
+                cur[k][cur[k] == rm] = keep
+                vfaces[keep].add(k)
+            for k in shared:
+                alive_face[k] = False
+                for c in cur[k]:
+                    vfaces[c].discard(k)
+            vfaces[rm] = set()
+            for z in nbr[rm]:
+                nbr[z].discard(rm)
+                if z != keep:
+                    nbr[z].add(keep)
+                    nbr[keep].add(z)
+            nbr[rm] = set()
+            touched[rm] = touched[keep] = True
+            for z in nbr[keep]:
+                touched[z] = True
+            done.append((rm, keep, renamed, sorted(shared)))
+            alive -= 1
+        rounds.append(done)
+    return rounds, cur, alive_face, vfaces
+
+
+@pytest.mark.parametrize("shape", ["capsule", "icosphere", "bumpy sphere"])
+def test_the_simplification_collapses_what_one_collapse_at_a_time_would(shape):
+    """``_simplify`` decides a round's legal collapses for all edges at once; it collapses the same edges
+    in the same rounds, renames and removes the same faces and leaves the same faces as the collapses
+    made one at a time (a capsule, whose many equal edges test the order of ties; an icosphere, whose
+    coarse levels hold edges that only the link condition makes illegal; a bumpy sphere)."""
+    import trimesh
+
+    from morph.sphere_embed import _simplify
+
+    if shape == "capsule":
+        m = trimesh.creation.capsule(height=1.6, radius=0.08, count=[16, 16])
+    elif shape == "icosphere":
+        m = trimesh.creation.icosphere(subdivisions=2)
+    else:
+        m = trimesh.creation.icosphere(subdivisions=3)
+        m.vertices *= 1.0 + 0.1 * np.sin(5 * m.vertices[:, [0]]) * np.cos(3 * m.vertices[:, [1]])
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    rounds, cur, alive_face, vfaces = _simplify(f, v)
+    want, want_cur, want_alive, want_vfaces = _collapses_one_by_one(f, v)
+    assert len(rounds) == len(want) > 5
+    for got, ref in zip(rounds, want):
+        assert [(rm, keep, list(renamed), list(shared)) for rm, keep, renamed, shared in got] == ref
+    assert np.array_equal(cur, want_cur) and np.array_equal(alive_face, want_alive) and vfaces == want_vfaces
+    assert alive_face.sum() == 4
+
+
 def test_the_progressive_embedding_of_a_rotated_copy_is_the_same_map():
     """The embedding depends on the mesh alone: a rotated, scaled copy of a capsule (whose many equal
     edges differ in their last bits once rotated) collapses the same edges in the same order and gets
