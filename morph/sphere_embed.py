@@ -33,6 +33,8 @@ velocities, averages over each vertex's faces, hardly move a squeezed limb's tip
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from .sphere_stretch import relax_stretch
@@ -59,10 +61,22 @@ def _tetrahedron(f4: np.ndarray, ids: np.ndarray) -> np.ndarray:
     return np.array([pos[int(i)] for i in ids])
 
 
+class _Round(NamedTuple):
+    """One round of collapses of :func:`_simplify`, in the order they were made: the vertices removed
+    ``removed (k,)`` and those they went into ``kept (k,)``; the faces whose corner was renamed
+    ``renamed``, collapse after collapse and sorted within one, each collapse's index in ``renamed_by``;
+    the two faces each collapse removed ``shared (k, 2)``, sorted."""
+
+    removed: np.ndarray
+    kept: np.ndarray
+    renamed: np.ndarray
+    renamed_by: np.ndarray
+    shared: np.ndarray
+
+
 def _simplify(f: np.ndarray, v: np.ndarray):
-    """Half-edge collapses down to 4 vertices: ``(rounds, cur, alive_face, vfaces)``, where each round
-    is a list of ``(removed, kept, faces whose corner was renamed, faces removed)``, ``cur`` the faces
-    with their corners renamed, ``alive_face`` the faces left and ``vfaces`` each vertex's faces left.
+    """Half-edge collapses down to 4 vertices: ``(rounds, cur, alive_face)``, where each round is a
+    :class:`_Round`, ``cur`` the faces with their corners renamed and ``alive_face`` the faces left.
 
     A round walks the edges shortest first and collapses each that is legal and touches no vertex an
     earlier collapse of the round touched (its two ends and their neighbours). An edge whose ends are
@@ -128,34 +142,26 @@ def _simplify(f: np.ndarray, v: np.ndarray):
         w = which[fa]
         on = (w >= 0).any(axis=1)                          # a face holds at most one removed vertex
         owner, face = w[on].max(axis=1), live[on]
-        shared = (fa[on] == keep[owner][:, None]).any(axis=1)
+        o = np.lexsort((face, owner))
+        owner, face = owner[o], face[o]
+        shared = (fa[on][o] == keep[owner][:, None]).any(axis=1)
         alive_face[face[shared]] = False
         renamed, by = face[~shared], owner[~shared]
         corners = cur[renamed]
         hit = corners == rm[by][:, None]
         corners[hit] = keep[by][np.nonzero(hit)[0]]
         cur[renamed] = corners
-        per = []
-        for sel in (~shared, shared):
-            o = np.lexsort((face[sel], owner[sel]))
-            ids = face[sel][o].astype(np.int64)
-            cut = np.searchsorted(owner[sel][o], np.arange(len(chosen) + 1)).tolist()
-            per.append([ids[cut[k]:cut[k + 1]] for k in range(len(chosen))])
-        rounds.append(list(zip(rm.tolist(), keep.tolist(), per[0], per[1])))
-    vfaces = [set() for _ in range(n)]
-    for k in np.flatnonzero(alive_face).tolist():
-        for c in cur[k].tolist():
-            vfaces[c].add(k)
-    return rounds, cur, alive_face, vfaces
+        rounds.append(_Round(rm, keep, renamed.astype(np.int64), by, face[shared].astype(np.int64).reshape(-1, 2)))
+    return rounds, cur, alive_face
 
 
-def _ring_means(s: np.ndarray, rings: list) -> np.ndarray:
-    """Per ring of vertex ids, the mean of their rows of ``s``, added one after the other (as
-    ``s[ring].mean(0)`` adds them, bit for bit; ``np.add.reduceat`` does not)."""
-    size = np.array([len(r) for r in rings])
-    ids = np.zeros((len(rings), size.max()), dtype=np.int64)
-    for k, r in enumerate(rings):
-        ids[k, :len(r)] = r
+def _ring_means(s: np.ndarray, ring: np.ndarray, of: np.ndarray, count: int) -> np.ndarray:
+    """Per ring ``k < count`` of the vertex ids ``ring`` (``of``: each one's ring, ascending), the mean of
+    their rows of ``s``, added one after the other (as ``s[ids].mean(0)`` adds them, bit for bit;
+    ``np.add.reduceat`` does not)."""
+    size = np.bincount(of, minlength=count)
+    ids = np.zeros((count, size.max()), dtype=np.int64)
+    ids[of, np.arange(len(of)) - np.repeat(np.cumsum(size) - size, size)] = ring
     x = gather(s, ids)
     total = x[:, 0].copy()
     for j in range(1, ids.shape[1]):
@@ -233,7 +239,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
     closed genus-0 mesh, or ``None`` if the construction fails (it should not on such a mesh)."""
     n = len(v)
     try:
-        rounds, cur, alive_face, vfaces = _simplify(f, v)
+        rounds, cur, alive_face = _simplify(f, v)
     except ValueError:
         return None
     ids = sorted_unique(cur[alive_face])
@@ -241,29 +247,36 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
         return None
     s = np.zeros((n, 3))
     s[ids] = _tetrahedron(cur[alive_face], ids)
-    for done in reversed(rounds):
-        splits, faces_around = [], []
-        for rm, keep, renamed, shared in reversed(done):
-            for k in renamed:
-                cur[k][cur[k] == keep] = rm
-                vfaces[keep].discard(k)
-                vfaces[rm].add(k)
-            alive_face[shared] = True
-            for k in shared:
-                for c in cur[k]:
-                    vfaces[c].add(k)
-            fan = np.concatenate([renamed, shared])
-            ring = sorted_unique(cur[fan])
-            around = sorted_unique(np.concatenate([fan, np.array(sorted(vfaces[keep]), dtype=np.int64)]))
-            splits.append((rm, keep, cur[shared], cur[renamed[0]].copy() if len(renamed) else np.full(3, -1), ring[ring != rm]))
-            faces_around.append(cur[around])
+    which = np.full(n, -1)
+    for r in reversed(rounds):
+        # undo the round's collapses (the splits numbered from its last collapse to its first)
+        k = len(r.removed)
+        corners = cur[r.renamed]
+        hit = corners == r.kept[r.renamed_by][:, None]
+        corners[hit] = r.removed[r.renamed_by][np.nonzero(hit)[0]]
+        cur[r.renamed] = corners
+        alive_face[r.shared.ravel()] = True
+        rm, keep = r.removed[::-1], r.kept[::-1]
+        # each split's faces: those around its removed or kept vertex (a face has at most one split's)
+        which[rm] = which[keep] = np.arange(k)
+        live = np.flatnonzero(alive_face)
+        w = which[cur[live]]
+        on = (w >= 0).any(axis=1)
+        owner, face = w[on].max(axis=1), live[on]
+        which[rm] = which[keep] = -1
+        o = np.lexsort((face, owner))
+        owner, tri = owner[o], cur[face[o]]
+        # its ring: the corners of the faces around the removed vertex, but that vertex
+        fan = (tri == rm[owner][:, None]).any(axis=1)
+        key = sorted_unique(np.repeat(owner[fan], 3) * n + tri[fan].ravel())
+        of, vertex = key // n, key % n
+        inner = vertex != rm[of]
+        goal = normalise(_ring_means(s, vertex[inner], of[inner], k))
+        first = np.full((k, 3), -1)             # a face each renamed, its first (or -1)
+        has = np.flatnonzero(np.bincount(r.renamed_by, minlength=k))
+        first[has] = cur[r.renamed[np.searchsorted(r.renamed_by, has)]]
         # (all the level's splits at once: they are independent)
-        rm, keep = np.array([x[0] for x in splits]), np.array([x[1] for x in splits])
-        rings = [x[4] for x in splits]
-        goal = normalise(_ring_means(s, rings))
-        owner = np.repeat(np.arange(len(splits)), [len(t) for t in faces_around])
-        pos = _split_positions(s, keep, rm, np.stack([x[2] for x in splits]), np.stack([x[3] for x in splits]), goal,
-                               np.concatenate(faces_around), owner)
+        pos = _split_positions(s, keep, rm, cur[r.shared[::-1]], first[::-1], goal, tri, owner)
         if pos is None:
             return None
         s[rm] = pos

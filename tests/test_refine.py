@@ -422,18 +422,17 @@ def test_the_splits_of_one_level_are_independent():
 
     m = trimesh.creation.capsule(height=1.6, radius=0.08, count=[24, 24])
     f = np.asarray(m.faces)
-    rounds, cur, alive_face, _ = _simplify(f, np.asarray(m.vertices))
-    assert len(rounds) > 5 and max(len(r) for r in rounds) > 20
-    for done in reversed(rounds):      # (undo the collapses as the embedding does)
-        for rm, keep, renamed, shared in reversed(done):
-            for k in renamed:
-                cur[k][cur[k] == keep] = rm
-            alive_face[shared] = True
+    rounds, cur, alive_face = _simplify(f, np.asarray(m.vertices))
+    assert len(rounds) > 5 and max(len(r.removed) for r in rounds) > 20
+    for r in reversed(rounds):      # (undo the collapses as the embedding does)
+        for k in range(len(r.removed)):
+            for face in r.renamed[r.renamed_by == k]:
+                cur[face][cur[face] == r.kept[k]] = r.removed[k]
+        alive_face[r.shared.ravel()] = True
         faces = cur[alive_face]
-        removed = np.array([x[0] for x in done])
-        for rm, keep, _, _ in done:
+        for rm, keep in zip(r.removed, r.kept):
             star = np.unique(faces[(faces == rm).any(axis=1) | (faces == keep).any(axis=1)])
-            assert not np.isin(np.setdiff1d(removed, [rm]), star).any()
+            assert not np.isin(np.setdiff1d(r.removed, [rm]), star).any()
 
 
 def _collapses_one_by_one(f, v):
@@ -489,7 +488,7 @@ def _collapses_one_by_one(f, v):
             done.append((rm, keep, renamed, sorted(shared)))
             alive -= 1
         rounds.append(done)
-    return rounds, cur, alive_face, vfaces
+    return rounds, cur, alive_face
 
 
 @pytest.mark.parametrize("shape", ["capsule", "icosphere", "bumpy sphere"])
@@ -510,13 +509,14 @@ def test_the_simplification_collapses_what_one_collapse_at_a_time_would(shape):
         m = trimesh.creation.icosphere(subdivisions=3)
         m.vertices *= 1.0 + 0.1 * np.sin(5 * m.vertices[:, [0]]) * np.cos(3 * m.vertices[:, [1]])
     v, f = np.asarray(m.vertices), np.asarray(m.faces)
-    rounds, cur, alive_face, vfaces = _simplify(f, v)
-    want, want_cur, want_alive, want_vfaces = _collapses_one_by_one(f, v)
+    rounds, cur, alive_face = _simplify(f, v)
+    want, want_cur, want_alive = _collapses_one_by_one(f, v)
     assert len(rounds) == len(want) > 5
-    for got, ref in zip(rounds, want):
-        assert [(rm, keep, list(renamed), list(shared)) for rm, keep, renamed, shared in got] == ref
-    assert np.array_equal(cur, want_cur) and np.array_equal(alive_face, want_alive) and vfaces == want_vfaces
-    assert alive_face.sum() == 4
+    for r, ref in zip(rounds, want):
+        got = [(int(r.removed[k]), int(r.kept[k]), r.renamed[r.renamed_by == k].tolist(), r.shared[k].tolist())
+               for k in range(len(r.removed))]
+        assert got == ref
+    assert np.array_equal(cur, want_cur) and np.array_equal(alive_face, want_alive) and alive_face.sum() == 4
 
 
 def test_the_progressive_embedding_of_a_rotated_copy_is_the_same_map():
