@@ -83,7 +83,7 @@ def _simplify(f: np.ndarray, v: np.ndarray):
     untouched has the neighbours and faces it had when the round began (a collapse changes only its own
     vertices' and their neighbours'), so legality is worked out for all edges at once from the round's
     start (the link condition's two common neighbours by a sparse product) and only the walk itself is
-    a loop (blub's 7106 vertices: 400 -> 200 ms against sets updated collapse by collapse)."""
+    a loop (blub's 7106 vertices: 366 -> 151 ms, min of 5, against sets updated collapse by collapse)."""
     from scipy.sparse import csr_matrix
 
     n = len(v)
