@@ -226,6 +226,33 @@ class ClosestPointIndex:
             done, kk = kk, min(n_sites, kk * GROWTH)
         return Closest(point, face, bary, dist)
 
+    def bound_within(self, queries: np.ndarray, within: float, k: int = 8) -> np.ndarray:
+        """Per query, whether the best of the triangles of its ``k`` nearest sites is within ``within``:
+        ``query(queries, k, exact=False).distance <= within``, the same answers. A query whose first
+        candidate is within is done; for the others only the triangles whose site, less their own site
+        radius, is within ``within`` are solved (no other can be), not those that can only beat the first
+        candidate (a coverage check's 2048 samples on spot's lattice: 7.4 -> 3.7 ms, min of 9)."""
+        queries = np.asarray(queries, dtype=np.float64)
+        if not len(queries):
+            return np.zeros(0, dtype=bool)
+        kk = min(k, len(self.owner))
+        cd, ci = self.tree.query(queries, k=kk, workers=thread_count() if len(queries) >= PARALLEL_QUERIES else 1)
+        cd, cand = cd.reshape(len(queries), kk), self.owner[ci.reshape(len(queries), kk)]
+        t = np.take(self.tri, cand[:, 0], axis=0)
+        pt, _ = point_triangle(queries, t[:, 0], t[:, 1], t[:, 2])
+        near = row_norm(pt - queries) <= within
+        rest = np.flatnonzero(~near)
+        cd, cand = cd[rest], cand[rest]
+        r, c = np.nonzero((cd - self.site_radius[cand] <= within + self.margin) & (cand != cand[:, :1]))
+        if len(r):
+            _, first = np.unique(r * len(self.faces) + cand[r, c], return_index=True)
+            r, c = r[first], c[first]
+            q = gather(queries, rest[r])
+            t = np.take(self.tri, cand[r, c], axis=0)
+            pt, _ = point_triangle(q, t[:, 0], t[:, 1], t[:, 2])
+            near[rest[r[row_norm(pt - q) <= within]]] = True
+        return near
+
     def distance_within(self, queries: np.ndarray, within: float, k: int = BALL_SITES) -> np.ndarray:
         """Distances ``(q,)`` of ``queries`` from the mesh, exact where at most ``within`` and more than
         ``within`` (the best found, or inf) elsewhere: the answers of ``query(..., within=within)`` to the

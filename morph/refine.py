@@ -122,33 +122,31 @@ def frame_diagonal(mesh, lattice: Lattice) -> float:
 UNCOVERED_SITE_PERCENTILE = 90
 
 
-def _sample_distances(mesh, lattice: Lattice, share: float, samples: int, faces, far_exact: bool):
-    """Distances ``(samples,)`` of uniform samples of the source (fixed seed; ``faces``: of those source
-    faces, a mask or indices, all where None) from the lattice, and the diagonal of the box in the lattice
-    frame. The best of the triangles of the nearest sites of the lattice's closest-point index is an
-    upper bound of each; only those above ``share`` of the diagonal get the exact query (exact all the
-    way where ``far_exact``, else only whether within it), and not where more than a tenth are that far
-    (a lattice with long thin triangles makes those slow: then the bound, which can only overstate)."""
+def _coverage_samples(mesh, lattice: Lattice, samples: int, faces):
+    """Uniform samples ``(samples, 3)`` of the source (fixed seed; ``faces``: of those source faces, a mask
+    or indices, all where None), the diagonal of the box in the lattice frame and the lattice's
+    closest-point index, for the coverage checks."""
     from .closest import sample_surface
 
     pts, _ = sample_surface(mesh.vertices, mesh.faces if faces is None else mesh.faces[faces], samples, seed=3)
-    diagonal = frame_diagonal(mesh, lattice)
-    thr = share * diagonal
     index = ClosestPointIndex(lattice.positions, lattice.faces, site_percentile=UNCOVERED_SITE_PERCENTILE)
-    d = index.query(pts, k=8, exact=False).distance
-    far = np.flatnonzero(d > thr)
-    if 0 < len(far) <= 0.1 * samples:   # beyond that the map is clearly short: the bound will do
-        d[far] = index.query(pts[far]).distance if far_exact else index.distance_within(pts[far], thr)
-    return d, diagonal
+    return pts, frame_diagonal(mesh, lattice), index
 
 
 def uncovered_share(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarray | None = None) -> float:
     """Share of the source's area (uniform samples, fixed seed) farther than 0.5% of the diagonal (of
     the box in the lattice frame) from the lattice: the fit report's ``uncovered_area_share`` on fewer
-    samples (:func:`_sample_distances`; a sample within the threshold of its bound is covered for sure).
-    ``faces``: the source faces to sample (a mask or indices; all by default)."""
-    d, diagonal = _sample_distances(mesh, lattice, 0.005, samples, faces, far_exact=False)
-    return float((d > 0.005 * diagonal).mean())
+    samples. A sample is covered where one of the triangles of the lattice index's 8 nearest sites is
+    that near (:meth:`ClosestPointIndex.bound_within`); the others get the exact answer, but not where
+    more than a tenth are left (a lattice with long thin triangles makes those slow: then the 8 nearest
+    sites' answer, which can only overstate). ``faces``: the source faces to sample (a mask or indices;
+    all by default)."""
+    pts, diagonal, index = _coverage_samples(mesh, lattice, samples, faces)
+    thr = 0.005 * diagonal
+    far = ~index.bound_within(pts, thr, k=8)
+    if 0 < far.sum() <= 0.1 * samples:
+        far[far] = index.distance_within(pts[far], thr) > thr
+    return float(far.mean())
 
 
 #: a source sample farther than this share of the diagonal from the conformal map's lattice (the star-like
@@ -171,8 +169,13 @@ def farthest_sample(mesh, lattice: Lattice, samples: int = 2048, faces: np.ndarr
     """The largest distance from :func:`uncovered_share`'s samples (``faces``: of those source faces) to
     the lattice, as a share of the diagonal of the box in the lattice frame: exact where it is above
     :func:`far_limit`, and at most that otherwise (then an upper bound); where more than a tenth of the
-    samples are that far, the bound (:func:`_sample_distances`)."""
-    d, diagonal = _sample_distances(mesh, lattice, far_limit(lattice), samples, faces, far_exact=True)
+    samples are that far, that bound."""
+    pts, diagonal, index = _coverage_samples(mesh, lattice, samples, faces)
+    # (the best of the triangles of the 8 nearest sites bounds each; exact where that is beyond the limit)
+    d = index.query(pts, k=8, exact=False).distance
+    far = np.flatnonzero(d > far_limit(lattice) * diagonal)
+    if 0 < len(far) <= 0.1 * samples:
+        d[far] = index.query(pts[far]).distance
     return float(d.max()) / diagonal
 
 

@@ -56,6 +56,32 @@ def test_closest_points_are_exact_on_a_mesh_of_big_and_small_faces():
             ball = coarse.distance_within(queries, within, k=k)
             np.testing.assert_array_equal(ball[inside], near[inside])
             assert (ball[~inside] > within).all()
+    # whether the nearest sites' bound is within a distance (the coverage checks' first question): the
+    # bound's own answers, on both indexes
+    for idx in (index, coarse):
+        for k in (8, 4):
+            rough = idx.query(queries, k=k, exact=False).distance
+            for within in (0.001, 0.01, 0.2):
+                np.testing.assert_array_equal(idx.bound_within(queries, within, k=k), rough <= within)
+
+
+def test_whether_a_point_is_within_reach_is_decided_by_more_than_its_nearest_site():
+    """``bound_within`` answers as the nearest sites' bound does where the triangle of the nearest site
+    is not the nearest triangle: points just above a big triangle, far from its sites, with a small
+    triangle whose centre is nearer to them than those sites but whose surface is not."""
+    big = np.array([[0.0, 0, 0], [100, 0, 0], [0, 100, 0]])
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(5.0, 40.0, size=(40, 2))
+    queries = np.column_stack([xy, np.full(40, 0.05)])
+    small = queries[:, None] + np.array([[0.0, 0, 0.15], [0.01, 0, 0.15], [0, 0.01, 0.15]])
+    vertices = np.vstack([big, small.reshape(-1, 3)])
+    faces = np.vstack([[[0, 1, 2]], 3 + np.arange(120).reshape(40, 3)])
+    index = ClosestPointIndex(vertices, faces)
+    first = index.query(queries, k=1, exact=False).distance
+    rough = index.query(queries, k=8, exact=False).distance
+    got = index.bound_within(queries, 0.1, k=8)
+    np.testing.assert_array_equal(got, rough <= 0.1)
+    assert got.all() and not (first <= 0.1).all()     # (the nearest site's triangle alone would say no)
 
 
 def test_large_queries_on_several_threads_give_one_threads_answers(monkeypatch):
