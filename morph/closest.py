@@ -245,13 +245,20 @@ class ClosestPointIndex:
         cd, cand = cd[rest], cand[rest]
         r, c = np.nonzero((cd - self.site_radius[cand] <= within + self.margin) & (cand != cand[:, :1]))
         if len(r):
-            _, first = np.unique(r * len(self.faces) + cand[r, c], return_index=True)
-            r, c = r[first], c[first]
-            q = gather(queries, rest[r])
-            t = np.take(self.tri, cand[r, c], axis=0)
-            pt, _ = point_triangle(q, t[:, 0], t[:, 1], t[:, 2])
-            near[rest[r[row_norm(pt - q) <= within]]] = True
+            rows, d = self._pair_distances(queries, rest[r], cand[r, c])
+            near[rows[d <= within]] = True
         return near
+
+    def _pair_distances(self, queries: np.ndarray, rows: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The distances of ``queries[rows]`` from the triangles ``tri`` (as many), each (query, triangle)
+        pair once (the sites of a split triangle name it several times): ``(rows, distances)``, the pairs
+        in the order of ``(row, triangle)``."""
+        _, first = np.unique(rows * len(self.faces) + tri, return_index=True)
+        rows, tri = rows[first], tri[first]
+        q = gather(queries, rows)
+        t = np.take(self.tri, tri, axis=0)
+        pt, _ = point_triangle(q, t[:, 0], t[:, 1], t[:, 2])
+        return rows, row_norm(pt - q)
 
     def distance_within(self, queries: np.ndarray, within: float, k: int = BALL_SITES) -> np.ndarray:
         """Distances ``(q,)`` of ``queries`` from the mesh, exact where at most ``within`` and more than
@@ -277,11 +284,8 @@ class ClosestPointIndex:
         need = found & (cd - self.site_radius[cand] <= within + self.margin)
         r, c = np.nonzero(need)
         if len(r):
-            _, first = np.unique(r * len(self.faces) + cand[r, c], return_index=True)
-            r, c = r[first], c[first]
-            t = np.take(self.tri, cand[r, c], axis=0)
-            pt, _ = point_triangle(queries[r], t[:, 0], t[:, 1], t[:, 2])
-            np.minimum.at(out, r, row_norm(pt - queries[r]))
+            rows, d = self._pair_distances(queries, r, cand[r, c])
+            np.minimum.at(out, rows, d)
         if full.any():
             out[full] = self.query(queries[full], within=within).distance
         return out
