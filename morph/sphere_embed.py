@@ -21,7 +21,8 @@ their stretch optimisation after each level (:mod:`morph.sphere_stretch`):
    and are placed together (:func:`_split_positions`: each gets what it would one at a time; the
    synthetic dumbbell's 9218 vertices, 44 levels: 3.6 -> 2.1 s with the simplification's edges keyed).
    After each level the map of that level is relaxed toward a low stretch (both ways) of its faces on
-   the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS`` sweeps): a level's
+   the (coarse) shape (:func:`morph.sphere_stretch.relax_stretch`, ``LEVEL_SWEEPS`` sweeps, or
+   ``COARSE_MESH_SWEEPS`` where the whole mesh is coarse): a level's
    faces are never tiny, so the relaxation is well resolved, and the next level starts from a balanced
    map.
 
@@ -41,13 +42,24 @@ from .sphere_stretch import relax_stretch
 from .spherical import cross, dot3, gather, normalise, row_norm, sorted_unique, sphere_flips
 
 #: stretch relaxation sweeps after each level (1 or 6 fitted Male_Casual and Triceratops no better than 3,
-#: measured with the map's stretch alone in the energy)
+#: measured with the map's stretch alone in the energy, before the inverse's term; see ``COARSE_MESH_SWEEPS``)
 LEVEL_SWEEPS = 3
 #: ... and this many after the levels of more than ``FINE_LEVEL`` vertices, whose splits only need a
 #: local mend (the coarse levels set the balance): the synthetic dumbbell's refinement (9218 vertices,
 #: 44 levels) 6.5 -> 5.1 s, Chamfer 0.025 -> 0.026%, normals 3.6 -> 3.7 degrees, still none flipped
 FINE_SWEEPS = 1
 FINE_LEVEL = 1000
+#: ... but every level of a mesh of at most ``FINE_LEVEL`` vertices gets this many: there the last levels
+#: are the map the lattice is placed through, and each sweep still lowers their energy by 0.1-0.3%
+#: (Male_Casual's 461-767 vertex levels, sweeps 5 to 20). Over 5 turns of the lattice frame
+#: (``benchmarks/bench_refine_spread.py``, medians, 3 sweeps -> 12): Male_Casual's normals 12.06 ->
+#: 11.07 degrees (within its tier's 12 in 2 -> 4 of 5 turns), flipped 24 -> 13, angles >= 2 degrees
+#: 0.977 -> 0.984; Triceratops' flipped 0 in all 5 still, normals 6.54 -> 7.47, Hausdorff 1.69 ->
+#: 1.96%; the embedding 300 -> 990 ms on Male_Casual, 240 -> 760 on Triceratops (min of 3). With 20:
+#: Male_Casual's normals 10.68, flipped 12, but a turn of Triceratops' frame left 1 flipped. All levels
+#: at 12 on finer meshes as well: the thin-finned fish of ``benchmarks/bench_refine_synthetic.py`` kept
+#: its conformal map's 4 flipped (its embedding's lattice did worse), so not there
+COARSE_MESH_SWEEPS = 12
 
 
 def _tetrahedron(f4: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -247,6 +259,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
         return None
     s = np.zeros((n, 3))
     s[ids] = _tetrahedron(cur[alive_face], ids)
+    level_sweeps = COARSE_MESH_SWEEPS if n <= FINE_LEVEL else LEVEL_SWEEPS
     which = np.full(n, -1)
     for r in reversed(rounds):
         # undo the round's collapses (the splits numbered from its last collapse to its first)
@@ -286,7 +299,7 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
         remap = np.full(n, -1, dtype=np.int64)
         remap[sub] = np.arange(len(sub))
         fs = remap[fl]
-        s[sub] = relax_stretch(s[sub], fs, v[sub], sweeps=LEVEL_SWEEPS if len(sub) <= FINE_LEVEL else FINE_SWEEPS)
+        s[sub] = relax_stretch(s[sub], fs, v[sub], sweeps=level_sweeps if len(sub) <= FINE_LEVEL else FINE_SWEEPS)
     if sphere_flips(s, f).any():
         return None
     return s

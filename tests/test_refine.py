@@ -541,16 +541,37 @@ def test_a_figure_with_arms_and_legs_gets_the_map_not_the_envelope(assets):
     conformal map collapses and the progressive embedding squeezed its limbs when each level was
     balanced by the density flow, so it went to the envelope (Hausdorff 11% of the diagonal, normals 35
     degrees, 5251 flipped triangles). With the stretch relaxation after each level the map covers it:
-    the hard tier's distance thresholds hold; its normals (16 degrees measured) are still over the
-    tier's 12, where lattice triangles bridge the armpits, the neck and the crotch."""
+    the hard tier's distance thresholds hold. Relaxed 12 sweeps a level (a coarse mesh's levels are its
+    map), its normals are 11.1 degrees and 11 triangles are flipped (10.8-14.1 and 11-28 over five
+    small turns of the lattice frame; with 3 sweeps 11.7-14.8 and 18-59), where lattice triangles
+    bridge the crotch and the neck: the bounds leave room for a machine's rounding turning it as much."""
     mesh = load_mesh(assets / "quaternius/Male_Casual/Male_Casual.obj")
     res = fit(mesh, FitSettings(refine=True))
     assert "progressive embedding" in res.stats.refine["method"], res.stats.refine.get("why_not_spherical")
     report = fit_report(mesh, res.lattice, res.stats)
     d = report["distance"]
     assert d["chamfer_pct"] <= 0.3 and d["hausdorff_pct"] <= 5.0 and d["fscore_0.5pct"]["f"] >= 0.90, d
-    assert d["uncovered_area_share"] <= 0.03 and d["normal_deviation_deg"]["mean"] <= 20.0, d
-    assert report["quality"]["flipped"] < 100, report["quality"]
+    assert d["uncovered_area_share"] <= 0.03 and d["normal_deviation_deg"]["mean"] <= 14.5, d
+    assert report["quality"]["flipped"] <= 30, report["quality"]
+
+
+def test_a_coarse_mesh_s_levels_are_relaxed_further(assets, monkeypatch):
+    """A mesh of at most ``FINE_LEVEL`` vertices is the map the lattice is placed through at its last
+    levels, so each level is relaxed ``COARSE_MESH_SWEEPS`` sweeps, not ``LEVEL_SWEEPS``: Male_Casual's
+    map has 15% less stretch energy (254 -> 215 measured) and stays one-to-one."""
+    from morph import sphere_embed
+    from morph.sphere_stretch import StretchEnergy
+
+    mesh = load_mesh(assets / "quaternius/Male_Casual/Male_Casual.obj")
+    sm, _ = sphere_mesh(*mesh.welded)
+    v, f = sm.vertices, sm.faces
+    assert len(v) <= sphere_embed.FINE_LEVEL
+    relaxed = sphere_embed.progressive_embedding(v, f)
+    monkeypatch.setattr(sphere_embed, "COARSE_MESH_SWEEPS", sphere_embed.LEVEL_SWEEPS)
+    fewer = sphere_embed.progressive_embedding(v, f)
+    energy = StretchEnergy(v, f)
+    assert not sphere_flips(relaxed, f).any()
+    assert energy.faces(relaxed).sum() < 0.9 * energy.faces(fewer).sum()
 
 
 def test_lattice_relaxation_evens_out_a_crowded_lattice():
