@@ -6,7 +6,7 @@ time and method (``sph``: spherical map, ``emb``: from the progressive embedding
 with the reason; :func:`method_label`); the paper's stage alone and refined, and whether each tier's
 thresholds hold (time: at most 1 s for meshes up to 20k triangles).
 
-    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py [--repeat N]
+    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine.py [--repeat N] [--rings surface]
 
 The time is that of the refinement alone, after one untimed refinement (the first one in a process also
 pays for imports and caches: 0-400 ms more on Duck here); ``--repeat N`` refines each mesh N times and
@@ -119,8 +119,12 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeat", type=int, default=1, help="refinements per mesh; the median time is printed")
-    repeat = parser.parse_args().repeat
+    parser.add_argument("--rings", choices=("slices", "surface"), default="slices",
+                        help="the refined rings ([fit] rings): the paper's slices (default) or even on the surface")
+    args = parser.parse_args()
+    repeat, rings = args.repeat, args.rings
     fit(load_mesh(ASSETS / STAR[0]), FitSettings(refine=True))      # warm-up, untimed
+    print(f"[fit] rings = {rings!r}")
     print(f"host reference workload (reference_ms): {reference_ms():.0f} ms before the table")
     print(f"{'mesh':24} {'stage':7} {'chamf%':>7} {'haus%':>6} {'F@.5%':>6} {'nrm':>5} {'uncov':>6} {'flip':>5} "
           f"{'degen':>5} {'ang>=2':>6} {'ms':>6} method / thresholds")
@@ -131,11 +135,11 @@ def main() -> None:
         for rel in names:
             mesh = load_mesh(ASSETS / rel)
             for refine in (False, True):
-                res = fit(mesh, FitSettings(refine=refine))
+                res = fit(mesh, FitSettings(refine=refine, rings=rings))
                 rep = fit_report(mesh, res.lattice, res.stats)
                 d, q, r = rep["distance"], rep["quality"], res.stats.refine
                 if refine and repeat > 1:
-                    times = [r["time_ms"]] + [fit(mesh, FitSettings(refine=True)).stats.refine["time_ms"]
+                    times = [r["time_ms"]] + [fit(mesh, FitSettings(refine=True, rings=rings)).stats.refine["time_ms"]
                                               for _ in range(repeat - 1)]
                     r = {**r, "time_ms": float(np.median(times))}
                 how = ""

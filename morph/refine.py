@@ -14,7 +14,10 @@ lattice through a **map from the sphere onto the source** whenever the source al
   relaxation (:mod:`morph.sphere_stretch`) brings it toward the same curvature weight). The map is turned to
   the lattice frame by the rotation that best matches the stage-1 ray hits (Kabsch), so the paper's
   layout is kept: ring ``r`` near the heights the paper's slices give it, column 0 toward the frame's
-  ``x``; near each pole the columns are turned on the sphere so that the pole's fan is as even on the
+  ``x`` (with ``[fit] rings = "surface"``, the rings are spaced evenly along the surface instead, where
+  that leaves no more of it uncovered: :func:`surface_even_latitudes`; a closer fit of each model, but
+  its rows no longer land on the same heights of different models); near each pole the columns are
+  turned on the sphere so that the pole's fan is as even on the
   surface as on the sphere (all the way, or half or a quarter of it), where that mends more than it
   harms (:mod:`morph.pole_caps`). Each lattice
   point's direction on the unit sphere is then looked up in the map: its source triangle and
@@ -241,6 +244,30 @@ def blend_latitudes(med: np.ndarray | None, rows: int, pull: float) -> np.ndarra
     return out
 
 
+def surface_even_latitudes(positions: np.ndarray, theta: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Polar angles ``(rows,)`` of rings spaced evenly along the lattice's meridians on the surface, from
+    a placement ``positions`` of the lattice with its rings at ``theta``: the mean distance between
+    neighbouring rings (and from each pole to its first ring) over the columns is each band's length,
+    and the rings go where the bands' summed length is an even share of the whole (the map's sphere
+    stretched along the columns, piecewise linearly between the rings). The bands next to the poles keep
+    at least their unfitted shape, as in :func:`blend_latitudes`. Ratios of lengths only: invariant
+    under turning and scaling the source."""
+    rings = positions[: rows * cols].reshape(rows, cols, 3)
+    steps = np.concatenate([[row_mean_distance(rings[0], positions[rows * cols])],
+                            np.linalg.norm(rings[1:] - rings[:-1], axis=2).mean(axis=1),
+                            [row_mean_distance(rings[-1], positions[rows * cols + 1])]])
+    length = np.concatenate([[0.0], np.cumsum(steps)])
+    out = np.interp(length[-1] * (np.arange(rows) + 1) / (rows + 1), length, np.concatenate([[0.0], theta, [np.pi]]))
+    out[0] = max(out[0], 0.5 * out[1])
+    out[-1] = min(out[-1], np.pi - 0.5 * (np.pi - out[-2]))
+    return out
+
+
+def row_mean_distance(points: np.ndarray, point: np.ndarray) -> float:
+    """The mean distance of ``points (k, 3)`` from ``point (3,)``."""
+    return float(np.linalg.norm(points - point, axis=1).mean())
+
+
 def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Rotation ``R`` (3, 3) minimising ``sum |R s_i - d_i|^2`` (Kabsch, no reflection)."""
     u, _, vt = np.linalg.svd(sphere_pts.T @ directions)
@@ -299,7 +326,8 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                      caster=None, embedding: str | None = None) -> tuple[Lattice, dict]:
     """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
     or ``(None, why not)`` where no usable map was found (:func:`_map_fit`, finished)."""
-    fit, why = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding)
+    fit, why = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding,
+                        surface_even=settings.rings == "surface")
     return (None, why) if fit is None else fit.finish()
 
 
@@ -329,7 +357,8 @@ class _MapFit:
 
 
 def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestPointIndex | None = None,
-             envelope_share=None, caster=None, embedding: str | None = None) -> tuple[_MapFit | None, str | None]:
+             envelope_share=None, caster=None, embedding: str | None = None,
+             surface_even: bool = False) -> tuple[_MapFit | None, str | None]:
     """:func:`refine_spherical` up to its flip repair: ``(a _MapFit, None)``, or ``(None, why not)``. The
     map starts from the conformal map, or from the progressive embedding (:mod:`morph.sphere_embed`)
     where that folds or squeezes limbs by more than ``MAX_CONFORMAL_SPREAD``, or where ``embedding``
@@ -409,21 +438,32 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
 
     slices = slice_latitudes(hit_local, np.flatnonzero(hit), lattice.rows, lattice.cols)
 
-    def layout(pull):
-        theta = blend_latitudes(slices, lattice.rows, pull)
+    def layout_at(theta, pull):
         q = unit_points(lattice.rows, lattice.cols, theta) @ lattice.ellipsoid.world_from_local.T @ rot
         placed = place(q)
         return pull, uncovered_share(mesh, lattice.replace(positions=placed[0])), q, placed
 
-    # (two at a time on two threads, the even rings and the strongest pull first: the same choice as
-    # one after the other; not where a layout casts rays onto a plugging body)
+    def layout(pull):
+        return layout_at(blend_latitudes(slices, lattice.rows, pull), pull)
+
+    # the even rings, then the rings as near the paper's slices as coverage allows: the strongest pull
+    # whose lattice leaves at most LAYOUT_SLACK more of the area uncovered than the even rings (two at a
+    # time on two threads, the even rings and the strongest pull first: the same choice as one after the
+    # other; not where a layout casts rays onto a plugging body)
     best, limit = None, None
     for tried in _in_order(layout, [0.0] + sorted(LAYOUT_PULLS, reverse=True), workers=1 if plugs.any else 2):
         if best is None:
-            best, limit = tried, _slack_limit(tried[1])
+            even, best, limit = tried, tried, _slack_limit(tried[1])
         elif tried[1] <= limit:    # the strongest that passes: the first from the top
             best = tried
             break
+    # ... and the rings spaced evenly on the surface along the columns, where they leave no more
+    # uncovered than that
+    if surface_even:
+        tried = layout_at(surface_even_latitudes(even[3][0], blend_latitudes(None, lattice.rows, 0.0),
+                                                 lattice.rows, lattice.cols), None)
+        if tried[1] <= best[1]:
+            best = tried
     pull, share, q, placed = best
     # the pole fans as even on the surface as on the sphere, where that mends more than it harms
     current = {"q": q, "placed": placed, "score": _cap_score(placed, lattice.faces, mesh), "share": share}
@@ -488,6 +528,7 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
     stats = {"method": f"spherical map ({start}), turned to the stage-1 hits",
              "map": "progressive embedding" if why is not None else "conformal map",
              "iterations": int(eq["iterations"]), "density_spread": eq["density_spread"],
+             "layout": "even on the surface" if pull is None else f"pulled {pull:g} toward the paper's slices",
              "layout_pull": pull, "pole_caps": caps, "uncovered_check": share, "flip_repair": mend, "relax": relax,
              "stage1_misfit_deg": {"mean": float(misfit.mean()), "p95": float(np.percentile(misfit, 95))},
              "repairs": list(sm.notes) + ([f"{plugs.count} holes plugged by the bodies left out (eyes in their "
@@ -704,13 +745,20 @@ def _flipped_left(stats: dict) -> int | None:
     return None if mend is None else int(mend["flipped_after"])
 
 
+#: the share of lattice triangles with a minimum angle of at least ``MIN_ANGLE_DEG`` a fit should keep
+#: (the refinement issue's 99%)
+MIN_ANGLE_SHARE = 0.99
+
+
 def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh, closest, envelope_share, caster,
                                fit: _MapFit) -> _MapFit:
     """Where the conformal map's lattice (``fit``, before its finishing rounds: :class:`_MapFit`) is left
     with flipped triangles, or leaves a source sample farther than :func:`far_limit` from it
-    (:func:`farthest_sample`, on the bodies the map keeps), the refinement again from the progressive
+    (:func:`farthest_sample`, on the bodies the map keeps), or more than ``1 - MIN_ANGLE_SHARE`` of its
+    triangles with an angle under ``MIN_ANGLE_DEG``, the refinement again from the progressive
     embedding (:mod:`morph.sphere_embed`). Its lattice is kept where it leaves fewer flipped triangles,
-    or as many and its farthest sample nearer, and at most ``MAX_UNCOVERED`` uncovered (or no more than
+    or as many and its farthest sample nearer (where that was too far), or fewer thin ones (where those
+    were too many), and at most ``MAX_UNCOVERED`` uncovered (or no more than
     the conformal one, where that left more), its farthest sample no farther than the conformal one's
     or that limit: a flipped triangle shows in a render, a lattice a little farther off than 0.5% of the
     diagonal over 1% more of the area does not (blub: 0.2 -> 1.4% uncovered, F-score 0.993 -> 0.988).
@@ -733,19 +781,27 @@ def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh,
     def farthest(f: _MapFit) -> float:
         return farthest_sample(mesh, lattice.replace(positions=f.positions), faces=kept_body)
     far, limit = farthest(fit), far_limit(lattice)
-    if not left and far <= limit:
+    thin_limit = (1 - MIN_ANGLE_SHARE) * len(lattice.faces)
+    thin = stats["flip_repair"]["thin_after"]
+    if not left and far <= limit and thin <= thin_limit:
         return fit
     why = (f"the conformal map's lattice kept {left} flipped triangle{'s' if left != 1 else ''}" if left else
-           f"the conformal map's lattice is {100 * far:.1f}% of the diagonal from a part of the source")
-    other, why_not = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why)
-    mine = {"flipped": left, "farthest_sample": far, "uncovered_check": stats["uncovered_check"]}
+           f"the conformal map's lattice is {100 * far:.1f}% of the diagonal from a part of the source"
+           if far > limit else f"the conformal map's lattice kept {thin} triangles under {MIN_ANGLE_DEG:g} degrees")
+    other, why_not = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why,
+                              surface_even=settings.rings == "surface")
+    mine = {"flipped": left, "farthest_sample": far, "uncovered_check": stats["uncovered_check"], "thin": thin}
     if other is None:
         stats["embedding_tried"] = why_not
         return fit
     tried = {"flipped": _flipped_left(other.stats), "farthest_sample": farthest(other),
              "uncovered_check": other.stats["uncovered_check"]}
+    if tried["flipped"] is not None:
+        tried["thin"] = other.stats["flip_repair"]["thin_after"]
     better = tried["flipped"] is not None and (
-        tried["flipped"] < left or (tried["flipped"] == left and far > limit and tried["farthest_sample"] < far))
+        tried["flipped"] < left or (tried["flipped"] == left and (
+            (far > limit and tried["farthest_sample"] < far)
+            or (far <= limit and thin > thin_limit and tried["thin"] < thin))))
     if (better and tried["uncovered_check"] <= max(stats["uncovered_check"], MAX_UNCOVERED)
             and tried["farthest_sample"] <= max(far, limit)):
         other.stats["conformal_tried"] = mine
@@ -808,7 +864,8 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
-            fitted, stats = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster)
+            fitted, stats = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster,
+                                     surface_even=settings.rings == "surface")
             if fitted is not None:
                 if fitted.stats["uncovered_check"] > MAX_UNCOVERED:
                     fitted = _refine_split(mesh, lattice, settings, fitted, envelope_share)

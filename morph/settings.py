@@ -73,6 +73,11 @@ class FitSettings:
         "doc": "'auto': a spherical map for one closed genus-0 body, else the envelope; 'spherical' "
                "(an error for other sources) or 'envelope'",
         "choices": ("auto", "spherical", "envelope")})
+    rings: str = field(default="slices", metadata={
+        "doc": "the refined lattice's rings: 'slices': near the heights of the paper's slices (the same rows "
+               "on corresponding heights of different models, for morphing); 'surface': spaced evenly along "
+               "the model's surface where that covers as well (a closer fit of each model on its own)",
+        "choices": ("slices", "surface")})
     refine_iterations: int = field(default=12, metadata={
         "doc": "solves of the envelope refinement (at most 12: the stiffness schedule)", "range": (0, 12)})
     reference: list[SliceReference] = field(default_factory=tuple, metadata={"doc": "per-slice reference points"})

@@ -657,6 +657,55 @@ def test_pulled_rings_keep_the_pole_bands_in_shape():
     assert np.all(np.diff(out) > 0)
 
 
+def test_rings_spaced_evenly_on_the_surface():
+    """On a sphere stretched three times along its pole axis the even rings' bands along the columns
+    differ by up to 2.9 times in length (mean over the columns, the poles' bands too); the rings of
+    ``surface_even_latitudes`` by 1.04 at most, and the same rings come from the placement turned, moved
+    and scaled. On the unit sphere the even rings stay where they are."""
+    from scipy.spatial.transform import Rotation
+
+    from morph.lattice import unit_points
+    from morph.refine import surface_even_latitudes
+
+    rows, cols = 16, 32
+    even = np.pi * (np.arange(rows) + 1) / (rows + 1)
+    stretch = np.array([1.0, 3.0, 1.0])       # (the lattice's pole axis is y)
+
+    def bands(p):
+        rings = p[: rows * cols].reshape(rows, cols, 3)
+        return np.concatenate([[np.linalg.norm(rings[0] - p[rows * cols], axis=1).mean()],
+                               np.linalg.norm(rings[1:] - rings[:-1], axis=2).mean(axis=1),
+                               [np.linalg.norm(rings[-1] - p[rows * cols + 1], axis=1).mean()]])
+
+    placed = unit_points(rows, cols, even) * stretch
+    assert bands(placed).max() / bands(placed).min() > 2.5
+    theta = surface_even_latitudes(placed, even, rows, cols)
+    assert np.all(np.diff(theta) > 0)
+    spaced = bands(unit_points(rows, cols, theta) * stretch)
+    assert spaced.max() / spaced.min() < 1.05, spaced
+    turn = Rotation.from_euler("xyz", [20, 40, 70], degrees=True).as_matrix()
+    assert np.allclose(surface_even_latitudes(7.5 * placed @ turn.T + 3.0, even, rows, cols), theta, atol=1e-12)
+    assert np.allclose(surface_even_latitudes(unit_points(rows, cols, even), even, rows, cols), even, atol=1e-12)
+
+
+def test_rings_on_the_surface_fit_one_model_closer(assets):
+    """``[fit] rings = "surface"``: the Vase's refined rings are spaced evenly along its surface (they
+    cover it as well as the slices' rings), and its lattice is closer than with the default rings near
+    the paper's slices (Hausdorff 1.95 -> 1.08% of the diagonal, normals 2.7 -> 1.5 degrees measured),
+    with none flipped either way."""
+    mesh = load_mesh(assets / "quaternius/Vase/Vase.obj")
+    reports = {}
+    for rings in ("slices", "surface"):
+        res = fit(mesh, FitSettings(refine=True, rings=rings))
+        reports[rings] = (res.stats.refine, fit_report(mesh, res.lattice, res.stats))
+    (st_slices, slices), (st_surface, surface) = reports["slices"], reports["surface"]
+    assert st_surface["layout"] == "even on the surface" and st_slices["layout_pull"] is not None
+    assert surface["distance"]["hausdorff_pct"] < 0.8 * slices["distance"]["hausdorff_pct"], (surface["distance"], slices["distance"])
+    assert (surface["distance"]["normal_deviation_deg"]["mean"]
+            < 0.8 * slices["distance"]["normal_deviation_deg"]["mean"])
+    assert surface["quality"]["flipped"] == 0 and slices["quality"]["flipped"] == 0
+
+
 def _plugged_ball():
     """A unit ball with a hole at its top (z > 0.9) and a separate dome, the cap of a smaller ball, that
     passes through the hole's rim and stands 0.1 out of it (an eye in its socket), its lower rim hidden
