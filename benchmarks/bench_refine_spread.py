@@ -7,7 +7,7 @@ few small angles (``TURNS_DEG``, the first one the frame as chosen) and prints, 
 the smallest, median and largest figure over the turns, and in how many of them the issue's threshold
 holds: a figure that holds in every turn is the method's, one that holds in some is luck.
 
-    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine_spread.py [MESH_STEM ...]
+    MORPH_ASSETS=../shared/meshes .venv/bin/python benchmarks/bench_refine_spread.py [--rings surface] [MESH_STEM ...]
 """
 
 from __future__ import annotations
@@ -46,7 +46,13 @@ def main() -> None:
     from morph.report import fit_report
     from morph.settings import FitSettings
 
-    wanted = set(sys.argv[1:])
+    args = sys.argv[1:]
+    rings = "slices"
+    if "--rings" in args:     # ([fit] rings: the paper's slices, the default, or "surface")
+        at = args.index("--rings")
+        rings, args = args[at + 1], args[:at] + args[at + 2:]
+    wanted = set(args)
+    print(f"[fit] rings = {rings!r}")
     print(f"{len(TURNS_DEG)} turns of the lattice frame: {', '.join(str(t) for t in TURNS_DEG)} (degrees)")
     print(f"{'mesh':16} {'measure':7} {'min':>8} {'median':>8} {'max':>8}  holds   (as chosen)")
     for names, limits in ((STAR, STAR_LIMITS), (HARD, HARD_LIMITS)):
@@ -57,7 +63,7 @@ def main() -> None:
             mesh = load_mesh(ASSETS / rel)
             rows = []
             for turn in TURNS_DEG:
-                res = fit(mesh, FitSettings(refine=True, rotation=turn))
+                res = fit(mesh, FitSettings(refine=True, rotation=turn, rings=rings))
                 rep = fit_report(mesh, res.lattice, res.stats)
                 rows.append([read(rep["distance"], rep["quality"]) for _, read, _, _ in MEASURES])
             values = np.array(rows, dtype=np.float64)

@@ -369,7 +369,10 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
     result is not used (``"flip_repair": None``, and no finishing rounds; the envelope runs on a second
     thread while the repair runs). Lattice points on the fan of a hole that a left-out body plugs are
     moved onto it (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None
-    and needed)."""
+    and needed). The rings are the even ones pulled toward the paper's slices as far as coverage allows
+    (``"layout_pull"`` in the stats), or with ``surface_even`` (``[fit] rings = "surface"``) spaced
+    evenly along the surface where that leaves no more uncovered (``"layout_pull": None``; ``"layout"``
+    says which in words)."""
     t0 = time.perf_counter()
     v, f, source_face = sm.vertices, sm.faces, sm.source_face
     weight = density_weight(v, f, lattice.n_points)
