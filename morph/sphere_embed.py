@@ -27,9 +27,10 @@ their stretch optimisation after each level (:mod:`morph.sphere_stretch`):
    map.
 
 On the quaternius Male_Casual (767 vertices after welding), the 1% of the surface area worst served by
-the map has ``e^-3.7`` of its share of the sphere with the stretch relaxation, against ``e^-14`` with
-the density flow of :func:`morph.spherical.equalise_density` after each level (whose vertex
-velocities, averages over each vertex's faces, hardly move a squeezed limb's tip on a coarse level).
+the map has ``e^-3.7`` of its share of the sphere with 3 sweeps of the stretch relaxation a level
+(``e^-3.1`` with its ``COARSE_MESH_SWEEPS``), against ``e^-14`` with the density flow of
+:func:`morph.spherical.equalise_density` after each level (whose vertex velocities, averages over each
+vertex's faces, hardly move a squeezed limb's tip on a coarse level).
 """
 
 from __future__ import annotations
