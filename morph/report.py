@@ -177,6 +177,8 @@ def summary(report: dict) -> str:
     r = report.get("refinement") or {}
     if r.get("method"):      # which refinement ran, and why not the spherical map where it did not
         notes = [f"not the spherical map: {r['why_not_spherical']}"] if "why_not_spherical" in r else []
+        if r.get("layout"):
+            notes.append(f"rings {r['layout']}")
         if (r.get("relax") or {}).get("kept"):
             notes.append("lattice relaxed on the model")
         if r.get("flip_repair"):
