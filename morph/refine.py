@@ -236,12 +236,16 @@ def blend_latitudes(med: np.ndarray | None, rows: int, pull: float) -> np.ndarra
     even = np.pi * (np.arange(rows) + 1) / (rows + 1)
     if med is None:
         return even
-    out = (1 - pull) * even + pull * med
-    # the bands next to the poles keep at least their unfitted shape (the first ring half as far from its
-    # pole as the second, as on the even grid): closer, their triangles fall under 2 degrees
-    out[0] = max(out[0], 0.5 * out[1])
-    out[-1] = min(out[-1], np.pi - 0.5 * (np.pi - out[-2]))
-    return out
+    return _pole_bands_kept((1 - pull) * even + pull * med)
+
+
+def _pole_bands_kept(theta: np.ndarray) -> np.ndarray:
+    """Ring polar angles ``theta`` (changed in place, and returned) with the bands next to the poles kept
+    at least in their unfitted shape (the first ring half as far from its pole as the second, as on the
+    even grid): closer, their triangles fall under 2 degrees."""
+    theta[0] = max(theta[0], 0.5 * theta[1])
+    theta[-1] = min(theta[-1], np.pi - 0.5 * (np.pi - theta[-2]))
+    return theta
 
 
 def surface_even_latitudes(positions: np.ndarray, theta: np.ndarray, rows: int, cols: int) -> np.ndarray:
@@ -252,20 +256,13 @@ def surface_even_latitudes(positions: np.ndarray, theta: np.ndarray, rows: int, 
     stretched along the columns, piecewise linearly between the rings). The bands next to the poles keep
     at least their unfitted shape, as in :func:`blend_latitudes`. Ratios of lengths only: invariant
     under turning and scaling the source."""
-    rings = positions[: rows * cols].reshape(rows, cols, 3)
-    steps = np.concatenate([[row_mean_distance(rings[0], positions[rows * cols])],
-                            np.linalg.norm(rings[1:] - rings[:-1], axis=2).mean(axis=1),
-                            [row_mean_distance(rings[-1], positions[rows * cols + 1])]])
-    length = np.concatenate([[0.0], np.cumsum(steps)])
-    out = np.interp(length[-1] * (np.arange(rows) + 1) / (rows + 1), length, np.concatenate([[0.0], theta, [np.pi]]))
-    out[0] = max(out[0], 0.5 * out[1])
-    out[-1] = min(out[-1], np.pi - 0.5 * (np.pi - out[-2]))
-    return out
-
-
-def row_mean_distance(points: np.ndarray, point: np.ndarray) -> float:
-    """The mean distance of ``points (k, 3)`` from ``point (3,)``."""
-    return float(np.linalg.norm(points - point, axis=1).mean())
+    # the poles, a ring each (every column meets them), then the rings, from north to south
+    chain = np.concatenate([np.broadcast_to(positions[rows * cols], (1, cols, 3)),
+                            positions[: rows * cols].reshape(rows, cols, 3),
+                            np.broadcast_to(positions[rows * cols + 1], (1, cols, 3))])
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(chain[1:] - chain[:-1], axis=2).mean(axis=1))])
+    return _pole_bands_kept(np.interp(length[-1] * (np.arange(rows) + 1) / (rows + 1), length,
+                                      np.concatenate([[0.0], theta, [np.pi]])))
 
 
 def frame_rotation(sphere_pts: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -326,8 +323,7 @@ def refine_spherical(mesh, lattice: Lattice, settings, sm: SphereMesh,
                      caster=None, embedding: str | None = None) -> tuple[Lattice, dict]:
     """The spherical-map refinement (module doc) through the repaired mesh ``sm``: ``(new lattice, stats)``,
     or ``(None, why not)`` where no usable map was found (:func:`_map_fit`, finished)."""
-    fit, why = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding,
-                        surface_even=settings.rings == "surface")
+    fit, why = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding)
     return (None, why) if fit is None else fit.finish()
 
 
@@ -357,8 +353,7 @@ class _MapFit:
 
 
 def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestPointIndex | None = None,
-             envelope_share=None, caster=None, embedding: str | None = None,
-             surface_even: bool = False) -> tuple[_MapFit | None, str | None]:
+             envelope_share=None, caster=None, embedding: str | None = None) -> tuple[_MapFit | None, str | None]:
     """:func:`refine_spherical` up to its flip repair: ``(a _MapFit, None)``, or ``(None, why not)``. The
     map starts from the conformal map, or from the progressive embedding (:mod:`morph.sphere_embed`)
     where that folds or squeezes limbs by more than ``MAX_CONFORMAL_SPREAD``, or where ``embedding``
@@ -370,7 +365,7 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
     thread while the repair runs). Lattice points on the fan of a hole that a left-out body plugs are
     moved onto it (:mod:`morph.hole_plugs`; ``caster``: a ray caster over the source, made here if None
     and needed). The rings are the even ones pulled toward the paper's slices as far as coverage allows
-    (``"layout_pull"`` in the stats), or with ``surface_even`` (``[fit] rings = "surface"``) spaced
+    (``"layout_pull"`` in the stats), or with ``[fit] rings = "surface"`` spaced
     evenly along the surface where that leaves no more uncovered (``"layout_pull": None``; ``"layout"``
     says which in words)."""
     t0 = time.perf_counter()
@@ -462,7 +457,7 @@ def _map_fit(mesh, lattice: Lattice, settings, sm: SphereMesh, closest: ClosestP
             break
     # ... and the rings spaced evenly on the surface along the columns, where they leave no more
     # uncovered than that
-    if surface_even:
+    if settings.rings == "surface":
         tried = layout_at(surface_even_latitudes(even[3][0], blend_latitudes(None, lattice.rows, 0.0),
                                                  lattice.rows, lattice.cols), None)
         if tried[1] <= best[1]:
@@ -791,8 +786,7 @@ def _second_try_from_embedding(mesh, lattice: Lattice, settings, sm: SphereMesh,
     why = (f"the conformal map's lattice kept {left} flipped triangle{'s' if left != 1 else ''}" if left else
            f"the conformal map's lattice is {100 * far:.1f}% of the diagonal from a part of the source"
            if far > limit else f"the conformal map's lattice kept {thin} triangles under {MIN_ANGLE_DEG:g} degrees")
-    other, why_not = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why,
-                              surface_even=settings.rings == "surface")
+    other, why_not = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster, embedding=why)
     mine = {"flipped": left, "farthest_sample": far, "uncovered_check": stats["uncovered_check"], "thin": thin}
     if other is None:
         stats["embedding_tried"] = why_not
@@ -867,8 +861,7 @@ def refine(mesh, lattice: Lattice, settings, closest: ClosestPointIndex | None =
     if method != "envelope":
         sm, stats = sphere_mesh(*mesh.welded)
         if sm is not None:
-            fitted, stats = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster,
-                                     surface_even=settings.rings == "surface")
+            fitted, stats = _map_fit(mesh, lattice, settings, sm, closest, envelope_share, caster)
             if fitted is not None:
                 if fitted.stats["uncovered_check"] > MAX_UNCOVERED:
                     fitted = _refine_split(mesh, lattice, settings, fitted, envelope_share)
