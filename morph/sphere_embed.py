@@ -152,20 +152,31 @@ def _simplify(f: np.ndarray, v: np.ndarray):
         rm, keep = rm[chosen], keep[chosen]
         which = np.full(n, -1)
         which[rm] = np.arange(len(chosen))
-        w = which[fa]
-        on = (w >= 0).any(axis=1)                          # a face holds at most one removed vertex
-        owner, face = w[on].max(axis=1), live[on]
-        o = np.lexsort((face, owner))
-        owner, face = owner[o], face[o]
-        shared = (fa[on][o] == keep[owner][:, None]).any(axis=1)
+        owner, face, tri = _faces_by_owner(which, fa, live)     # (a face holds at most one removed vertex)
+        shared = (tri == keep[owner][:, None]).any(axis=1)
         alive_face[face[shared]] = False
         renamed, by = face[~shared], owner[~shared]
-        corners = cur[renamed]
-        hit = corners == rm[by][:, None]
-        corners[hit] = keep[by][np.nonzero(hit)[0]]
-        cur[renamed] = corners
+        _rename(cur, renamed, rm[by], keep[by])
         rounds.append(_Round(rm, keep, renamed.astype(np.int64), by, face[shared].astype(np.int64).reshape(-1, 2)))
     return rounds, cur, alive_face
+
+
+def _faces_by_owner(which: np.ndarray, corners: np.ndarray, faces: np.ndarray):
+    """The faces ``faces`` (their corners ``corners (m, 3)``) with a corner marked in ``which`` (its
+    owner, or -1; at most one owner per face): ``(owner, face, corners)`` of those, by owner, then face."""
+    w = which[corners]
+    on = (w >= 0).any(axis=1)
+    owner, face = w[on].max(axis=1), faces[on]
+    o = np.lexsort((face, owner))
+    return owner[o], face[o], corners[on][o]
+
+
+def _rename(cur: np.ndarray, faces: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
+    """In the rows ``faces`` of ``cur``, each one's corner ``old`` (per row) renamed ``new``."""
+    corners = cur[faces]
+    hit = corners == old[:, None]
+    corners[hit] = new[np.nonzero(hit)[0]]
+    cur[faces] = corners
 
 
 def _ring_means(s: np.ndarray, ring: np.ndarray, of: np.ndarray, count: int) -> np.ndarray:
@@ -265,21 +276,14 @@ def progressive_embedding(v: np.ndarray, f: np.ndarray) -> np.ndarray | None:
     for r in reversed(rounds):
         # undo the round's collapses (the splits numbered from its last collapse to its first)
         k = len(r.removed)
-        corners = cur[r.renamed]
-        hit = corners == r.kept[r.renamed_by][:, None]
-        corners[hit] = r.removed[r.renamed_by][np.nonzero(hit)[0]]
-        cur[r.renamed] = corners
+        _rename(cur, r.renamed, r.kept[r.renamed_by], r.removed[r.renamed_by])
         alive_face[r.shared.ravel()] = True
         rm, keep = r.removed[::-1], r.kept[::-1]
         # each split's faces: those around its removed or kept vertex (a face has at most one split's)
         which[rm] = which[keep] = np.arange(k)
         live = np.flatnonzero(alive_face)
-        w = which[cur[live]]
-        on = (w >= 0).any(axis=1)
-        owner, face = w[on].max(axis=1), live[on]
+        owner, _, tri = _faces_by_owner(which, cur[live], live)
         which[rm] = which[keep] = -1
-        o = np.lexsort((face, owner))
-        owner, tri = owner[o], cur[face[o]]
         # its ring: the corners of the faces around the removed vertex, but that vertex
         fan = (tri == rm[owner][:, None]).any(axis=1)
         key = sorted_unique(np.repeat(owner[fan], 3) * n + tri[fan].ravel())
